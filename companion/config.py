@@ -258,7 +258,7 @@ class CameraSection:
     cx: float = math.nan
     cy: float = math.nan
     mount_position_u_m: tuple[float, float, float] = (5.0, 0.0, -0.5)
-    mount_euler_deg: tuple[float, float, float] = (0.0, 12.0, 0.0)
+    mount_euler_deg: tuple[float, float, float] = (0.0, 25.0, 0.0)
 
     @property
     def focal_px(self) -> float:

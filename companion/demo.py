@@ -111,7 +111,7 @@ width = 640
 height = 480
 hfov_deg = 70.0
 mount_position_u_m = [5.0, 0.0, -0.5]
-mount_euler_deg = [0.0, 12.0, 0.0]
+mount_euler_deg = [0.0, 25.0, 0.0]
 
 [guidance]
 t_f_s = {float(t_f_s)!r}

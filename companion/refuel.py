@@ -454,7 +454,12 @@ class RefuelLoop:
             phase=self.phases.phase.value,
             timings_ms={**res.timings_ms, "refuel": (time.perf_counter() - t0) * 1e3},
             corners={"n": res.n_corners},
-            matches={"n_matched": res.n_matched, "valid": res.valid, "reason": res.reason},
+            matches={
+                "n_matched": res.n_matched,
+                "valid": res.valid,
+                "reason": res.reason,
+                "residual_px": None if res.pose is None or not res.valid else res.pose.residual,
+            },
             pose=res.pose.C_T_T if res.valid and res.pose is not None else None,
             ekf={
                 "t_s": t_now,

@@ -70,6 +70,23 @@ class SceneObject:
     E_T_B: FloatArray
     features_b: FloatArray | None = None  # (N, 3) feature points in the body frame
     feature_hue: FloatArray | None = None  # (N,) marker hue in [0, 1)
+    # (N, 3) unit surface normals in the body frame (zero: seen from anywhere) and (N,)
+    # cosines of the largest view angle (vision.feature_model.FeatureModel): a marker seen
+    # beyond it, or from behind its surface, is neither drawn nor counted visible.
+    feature_normals_b: FloatArray | None = None
+    feature_view_cos: FloatArray | None = None
+
+    def facing(self, C_T_B: FloatArray, pts_c: FloatArray) -> NDArray[np.bool_]:
+        """Which feature points (camera-frame ``pts_c``, (N, 3)) face the camera."""
+        if self.feature_normals_b is None:
+            return np.ones(len(pts_c), dtype=bool)
+        n_c = self.feature_normals_b @ C_T_B[:3, :3].T
+        limit = (
+            np.full(len(pts_c), -1.0) if self.feature_view_cos is None else self.feature_view_cos
+        )
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cos = -np.einsum("ij,ij->i", n_c, pts_c) / np.linalg.norm(pts_c, axis=1)
+        return ~np.any(self.feature_normals_b != 0.0, axis=1) | (cos > limit)
 
 
 @dataclass
@@ -392,8 +409,10 @@ class Renderer:
         for obj in objects:
             if obj.features_b is None:
                 continue
-            pts_c = transform_points(C_T_E @ obj.E_T_B, obj.features_b)
+            C_T_B = C_T_E @ obj.E_T_B
+            pts_c = transform_points(C_T_B, obj.features_b)
             px, vis = self._visible(pts_c, tri_c)
+            vis &= obj.facing(C_T_B, pts_c)
             hues = obj.feature_hue if obj.feature_hue is not None else np.zeros(len(px))
             for hue in hues[vis]:
                 r, g, b = colorsys.hsv_to_rgb(float(hue), 1.0, 1.0)
@@ -419,7 +438,8 @@ class Renderer:
         self, C_T_E: ArrayLike, objects: list[SceneObject], index: int
     ) -> tuple[FloatArray, NDArray[np.bool_]]:
         """Pixels (N, 2) and visibility (N,) of object ``index``'s feature points: inside
-        the frame, in front of the camera and not hidden by any triangle of the scene."""
+        the frame, in front of the camera, facing it (:meth:`SceneObject.facing`) and not
+        hidden by any triangle of the scene."""
         C_T_E_ = np.asarray(C_T_E, dtype=np.float64)
         obj = objects[index]
         if obj.features_b is None:
@@ -428,8 +448,10 @@ class Renderer:
             ob.mesh.triangles() @ (C_T_E_ @ ob.E_T_B)[:3, :3].T + (C_T_E_ @ ob.E_T_B)[:3, 3]
             for ob in objects
         ]
-        pts_c = transform_points(C_T_E_ @ obj.E_T_B, obj.features_b)
-        return self._visible(pts_c, np.concatenate(tris))
+        C_T_B = C_T_E_ @ obj.E_T_B
+        pts_c = transform_points(C_T_B, obj.features_b)
+        px, vis = self._visible(pts_c, np.concatenate(tris))
+        return px, vis & obj.facing(C_T_B, pts_c)
 
     def true_flow(
         self, frame: Frame, C_T_E_next: ArrayLike, poses_next: list[FloatArray]
@@ -461,10 +483,11 @@ class Renderer:
 def _draw_checkers(
     image: NDArray[np.uint8], centers: FloatArray, halves: FloatArray, colors: FloatArray
 ) -> None:
-    """2x2 checker markers, centres (M, 2) px, half-sizes (M,) px, colours (M, 3) BGR: the
-    colour on one diagonal and, on the other, black or white, whichever contrasts more with
-    the colour's luminance (so the grey image a corner detector sees has a strong X-junction
-    exactly at the centre).
+    """Quadrant-disk markers (the photogrammetric target: a 2x2 checker cut to its inscribed
+    circle), centres (M, 2) px, radii (M,) px, colours (M, 3) BGR: the colour on one
+    diagonal and, on the other, black or white, whichever contrasts more with the colour's
+    luminance (so the grey image a corner detector sees has a strong X-junction exactly at
+    the centre, and no outer corners that a matcher could take for it up close).
 
     Drawn with exact pixel coverage (OpenCV's anti-aliased polygons shift edges by a
     fraction of a pixel, which would bias the junction): the checker is axis-aligned, so
@@ -486,8 +509,15 @@ def _draw_checkers(
 
     xs, ox = overlaps(centers[:, 0], w)
     ys, oy = overlaps(centers[:, 1], h)
-    on_diag = np.einsum("mky,mkx->myx", oy, ox)  # top-left + bottom-right
-    off_diag = np.einsum("mky,mkx->myx", oy, ox[:, ::-1])  # top-right + bottom-left
+    # The disk inscribed in the checker (coverage from the distance of the pixel centre to
+    # the circle, 1 px wide ramp): no outer corners, only the X-junction and where the two
+    # diameters meet the rim.
+    dx = xs - centers[:, :1]
+    dy = ys - centers[:, 1:]
+    rim = halves[:, None, None] - np.sqrt(dy[:, :, None] ** 2 + dx[:, None, :] ** 2)
+    disk = np.clip(rim + 0.5, 0.0, 1.0)
+    on_diag = np.einsum("mky,mkx->myx", oy, ox) * disk  # top-left + bottom-right
+    off_diag = np.einsum("mky,mkx->myx", oy, ox[:, ::-1]) * disk  # top-right + bottom-left
     luma = colors @ np.array([0.114, 0.587, 0.299])
     other = np.where(luma > 127.5, 0.0, 255.0)
     alpha = on_diag + off_diag

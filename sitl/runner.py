@@ -574,7 +574,13 @@ class SitlRun:
             E_T_T = _pose(self.world.tanker_state())
             objs.append(
                 SceneObject(
-                    "tanker", self.tanker_mesh, E_T_T, self.features.points_t, self.features.hue
+                    "tanker",
+                    self.tanker_mesh,
+                    E_T_T,
+                    self.features.points_t,
+                    self.features.hue,
+                    self.features.normals_t,
+                    self.features.view_cos,
                 )
             )
             q = None if self.world.boom is None else self.world.boom.q

@@ -87,7 +87,7 @@ class CameraConfig:
     hfov_deg: float | None = None  # default 70 deg when neither is given
     rate_hz: float = 10.0
     mount_position_u_m: tuple[float, float, float] = (5.0, 0.0, -0.5)
-    mount_euler_deg: tuple[float, float, float] = (0.0, 12.0, 0.0)  # psi, theta, phi in U
+    mount_euler_deg: tuple[float, float, float] = (0.0, 25.0, 0.0)  # psi, theta, phi in U
     jpeg_quality: int = 90
     markers: bool = True
     noise_sigma: float = 0.0

@@ -109,3 +109,76 @@ def test_bad_feature_value_names_key() -> None:
     bad = good.replace("area = 12", "area = 99", 1)
     with pytest.raises(FeatureModelError, match=r"feature\[0\]\.area.*99"):
         parse_feature_model(bad)
+
+
+def test_feature_normals_hide_what_faces_away_or_is_seen_edge_on() -> None:
+    model = aircraft.load_tanker_features()
+    i = model.names.index("exhaust_inboard_left")  # on the nacelle's aft face
+    j = model.names.index("inlet_inboard_left")  # on its forward face
+    cam = PinholeCamera.from_hfov(np.radians(70), 640, 480)
+    behind = np.linalg.inv(make_transform(np.eye(3), [-50.0, 0.0, 3.0]))
+    ahead = np.linalg.inv(make_transform(rotation_from_euler(np.pi, 0.0, 0.0), [60.0, 0.0, 3.0]))
+    for C_T_T, seen, hidden in ((behind, i, j), (ahead, j, i)):
+        _, in_view = project_features(model.points_t, C_T_T, cam)
+        _, vis = project_features(model.points_t, C_T_T, cam, 0.0, model.normals_t, model.view_cos)
+        assert in_view[seen] and in_view[hidden]
+        assert vis[seen] and not vis[hidden]
+    # Seen at 80 deg from its normal, past the 75 deg default, a belly marker is hidden;
+    # at 60 deg it is seen. Features without a normal are seen from anywhere.
+    text = """
+[[feature]]
+name = "belly"
+t = [0.0, 0.0, 0.0]
+area = 12
+hue = 0.5
+normal = [0.0, 0.0, 1.0]
+[[feature]]
+name = "a"
+t = [1.0, 0.0, 0.0]
+area = 12
+hue = 0.1
+[[feature]]
+name = "b"
+t = [0.0, 1.0, 0.0]
+area = 12
+hue = 0.2
+[[feature]]
+name = "c"
+t = [0.0, 0.0, -1.0]
+area = 12
+hue = 0.3
+[refueling_window]
+center_t = [-27.0, 0.0, 8.0]
+half_size = [0.5, 0.5, 0.5]
+"""
+    m = parse_feature_model(text)
+    for angle_deg, expect in ((80.0, False), (60.0, True)):
+        a = np.radians(angle_deg)
+        cam_t = 40.0 * np.array([-np.sin(a), 0.0, np.cos(a)])  # aft and below
+        R_t_c = rotation_from_euler(0.0, np.pi / 2 - a, 0.0)  # looking up at the origin
+        C_T_T = np.linalg.inv(make_transform(R_t_c, cam_t))
+        _, vis = project_features(m.points_t, C_T_T, cam, 0.0, m.normals_t, m.view_cos)
+        assert vis[0] == expect, angle_deg
+        assert vis[1:].all()
+
+
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        ("normal = [0.0, 0.0, 0.0]", r"normal must not be zero.*0\.0"),
+        ("view_deg = 40.0", r"view_deg needs a normal.*40"),
+        ("normal = [0.0, 0.0, 1.0]\nview_deg = 0.0", r"view_deg must be in.*0\.0"),
+        ("normal = [0.0, 1.0]", r"normal must be 3 finite numbers"),
+    ],
+)
+def test_bad_feature_normal_names_it(edit: str, needle: str) -> None:
+    good = aircraft.data_path("KC135", "features.toml").read_text()
+    # feature[0] gets the edit after its hue line (its own normal removed first)
+    lines = good.split("\n")
+    start = lines.index("[[feature]]")
+    end = lines.index("[[feature]]", start + 1)
+    block = [ln for ln in lines[start:end] if not ln.startswith(("normal", "view_deg"))]
+    block.insert(block.index(next(ln for ln in block if ln.startswith("hue"))) + 1, edit)
+    bad = "\n".join(lines[:start] + block + lines[end:])
+    with pytest.raises(FeatureModelError, match=needle):
+        parse_feature_model(bad)

@@ -37,7 +37,7 @@ def test_example_config_parses() -> None:
 def test_empty_config_gives_defaults() -> None:
     cfg = parse_config("")
     assert cfg.link.sysid == 0 and cfg.link.watchdog_s == 5.0
-    assert cfg.camera.mount_euler_deg == (0.0, 12.0, 0.0)
+    assert cfg.camera.mount_euler_deg == (0.0, 25.0, 0.0)
 
 
 @pytest.mark.parametrize(

@@ -30,6 +30,7 @@ from sitl.viewpoints import (
     uav_camera_view,
 )
 from vision.camera import PinholeCamera, camera_mount
+from vision.feature_model import project_features
 from vision.geometry import invert_transform, make_transform, transform_from_pose, transform_points
 
 CAM = PinholeCamera(f=300.0, width=320, height=240)
@@ -238,3 +239,40 @@ def test_coplanar_face_pairs_are_drawn_as_quads() -> None:
         p = mesh.vertices[v]
         n = np.cross(p[1] - p[0], p[2] - p[0])
         np.testing.assert_allclose((p - p[0]) @ n / np.linalg.norm(n), 0.0, atol=1e-6)
+
+
+def test_markers_facing_away_are_neither_drawn_nor_visible() -> None:
+    cam = PinholeCamera.from_hfov(np.radians(70), 640, 480)
+    model = aircraft.load_tanker_features()
+    mesh = load_obj(aircraft.data_path("KC135", "mesh.obj"))
+    E_T_T = transform_from_pose([0, 0, -6000], 0, 0, 0)
+    C_T_U = camera_mount([5.0, 0.0, -0.5], 0.0, np.radians(25), 0.0)
+    C_T_E = C_T_U @ invert_transform(transform_from_pose([-50, 0, -5990], 0, 0, 0))
+    plain = SceneObject("tanker", mesh, E_T_T, model.points_t, model.hue)
+    faced = SceneObject(
+        "tanker", mesh, E_T_T, model.points_t, model.hue, model.normals_t, model.view_cos
+    )
+    r = Renderer(cam, RenderOptions(markers=True))
+    _, vis_plain = r.feature_truth(C_T_E, [plain], 0)
+    _, vis = r.feature_truth(C_T_E, [faced], 0)
+    assert vis.sum() >= 12
+    assert not (vis & ~vis_plain).any()  # facing only ever hides
+    # every point the model's normals hide from this camera is hidden in the render too
+    _, facing = project_features(
+        model.points_t, C_T_E @ E_T_T, cam, 0.0, model.normals_t, model.view_cos
+    )
+    assert not (vis & ~facing).any()
+    # a marker is drawn only where it is visible: flip every normal and none is drawn
+    flipped = SceneObject(
+        "tanker", mesh, E_T_T, model.points_t, model.hue, -model.normals_t, model.view_cos
+    )
+    no_normal = ~np.any(model.normals_t != 0, axis=1)
+    _, vis_flipped = r.feature_truth(C_T_E, [flipped], 0)
+    assert not (vis_flipped & ~no_normal).any()
+    img_faced = r.render(C_T_E, [faced], truth=False).image
+    img_flipped = r.render(C_T_E, [flipped], truth=False).image
+    px = cam.project(transform_points(C_T_E @ E_T_T, model.points_t))
+    for k in np.flatnonzero(vis & ~no_normal):
+        u, v = np.round(px[k]).astype(int)
+        patch = (slice(v - 2, v + 3), slice(u - 2, u + 3))
+        assert np.abs(img_faced[patch].astype(int) - img_flipped[patch].astype(int)).max() > 60

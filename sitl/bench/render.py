@@ -176,8 +176,12 @@ def main(argv: list[str]) -> int:
     rng_ = np.minimum(hit_t, hit_g)
     on_tanker = hit_t < hit_g
     # Pixels on a silhouette edge can be labelled by the rasterizer and missed by the exact
-    # ray at the pixel centre (or the reverse); they are counted and left out.
-    agree = np.isfinite(rng_) & (on_tanker == (f0.label[rows_, cols_] >= 0))
+    # ray at the pixel centre (or the reverse), or, where one part of the tanker hides
+    # another (a nacelle before the wing), rasterized onto the part behind; they are
+    # counted and left out.
+    depth_ray = rng_ * rays[:, 0]
+    same_surface = np.abs(f0.depth[rows_, cols_] - depth_ray) <= 1e-3 * depth_ray
+    agree = np.isfinite(rng_) & (on_tanker == (f0.label[rows_, cols_] >= 0)) & same_surface
     rows_, cols_, rays, rng_, on_tanker = (a[agree] for a in (rows_, cols_, rays, rng_, on_tanker))
     pts_e = transform_points(E_T_C, rays * rng_[:, None])
     moved = pts_e.copy()
