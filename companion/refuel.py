@@ -55,6 +55,7 @@ from companion.ekf import (
     TABLE12_VARIANCE,
     RefuelEkf,
     UpdateOutcome,
+    measurement_model,
     mv_covariance_e,
     mv_position_e,
 )
@@ -75,18 +76,31 @@ from companion.service import log_frame
 from companion.telemetry import RateLimitedLog, TelemetrySample
 from vision.camera import camera_mount
 from vision.feature_model import FeatureModel
-from vision.geometry import FloatArray, invert_transform, rotation_from_euler
+from vision.geometry import (
+    FloatArray,
+    euler_from_rotation,
+    invert_transform,
+    rotation_from_euler,
+)
 
 __all__ = ["TANKER_SYSID", "RefuelError", "RefuelLoop", "TankerTrack", "air_data"]
 
 log = logging.getLogger(__name__)
 
 TANKER_SYSID = 2
-#: Range (camera to tanker) up to which the Table 11 MV sigmas are used as they are, m;
-#: beyond it they grow with the square of the range (a pinhole's depth error does).
+#: Range (camera to tanker) at which the Table 11 MV sigmas are used as they are, m; they
+#: scale with the square of the range (a pinhole's depth error does) on both sides of it.
 MV_REF_RANGE_M = 50.0
+#: Attitude sigma of the MV-implied UAV attitude (datalink tanker attitude sigma 0.1 deg,
+#: smoothed, plus the MV rotation), rad.
+MV_ATTITUDE_SIGMA_RAD = math.radians(0.1)
+#: Below this many matched corners the MV covariance is multiplied by 1000 (2.12.2.2).
+MV_FEW_CORNERS = 6
 #: Chi-square gate of an MV pose against the prediction (3 dof, p = 0.9999).
 MV_GATE_NIS = 21.1
+#: Per-frame gain of the low-pass on the offset of the autopilot's position from the fused
+#: one (10 Hz: a 2 s time constant, the autopilot's own GPS/INS blending of its GPS error).
+AP_OFFSET_GAIN = 0.05
 #: Per-sample gain of the low-pass on the autopilot's GPS velocity used by guidance.
 UAV_VELOCITY_GAIN = 0.3
 _TELEMETRY = ("HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED")
@@ -114,14 +128,27 @@ def air_data(velocity_e: FloatArray, euler: FloatArray) -> FloatArray:
     return np.array([V, math.atan2(v_b[2], v_b[0]), math.asin(max(-1.0, min(1.0, v_b[1] / V)))])
 
 
+def _euler_rates(euler: FloatArray, rates_b: FloatArray | None) -> FloatArray:
+    """``(psi, theta, phi)`` rates (rad/s) from body rates ``(p, q, r)`` (rad/s), 3-2-1."""
+    if rates_b is None:
+        return np.zeros(3)
+    _, th, ph = (float(a) for a in euler)
+    p, q, r = (float(w) for w in rates_b)
+    c_th = max(math.cos(th), 1e-6)
+    qr = q * math.sin(ph) + r * math.cos(ph)
+    return np.array([qr / c_th, q * math.cos(ph) - r * math.sin(ph), p + qr * math.tan(th)])
+
+
 class TankerTrack:
     """The tanker's state from its datalink, smoothed and extrapolated at constant velocity.
 
     The tanker flies straight and level (eq 29), so its broadcast position is smoothed by an
-    alpha-beta filter on its own velocity and its attitude by a first-order low-pass (a
-    running mean over the first ``1 / gain`` samples, so the start is not one noisy sample): the
-    Table 12 attitude noise (0.045 rad) times the 28 m lever arm to the refueling window
-    would otherwise put metres of jitter into ``P_BR``.
+    alpha-beta filter on its own velocity and its attitude by a complementary filter: the
+    last estimate moved on with the broadcast body rates, then blended with the broadcast
+    attitude (a running mean over the first ``1 / gain`` samples, so the start is not one
+    noisy sample). The attitude noise times the 28 m lever arm to the refueling window would
+    otherwise put its jitter into ``P_BR`` (0.1 deg: 5 cm), and a plain low-pass would lag
+    the tanker's pitching in turbulence by as much.
 
     Parameters
     ----------
@@ -130,7 +157,7 @@ class TankerTrack:
     """
 
     def __init__(
-        self, gain_position: float = 0.3, gain_velocity: float = 0.2, gain_attitude: float = 0.02
+        self, gain_position: float = 0.05, gain_velocity: float = 0.05, gain_attitude: float = 0.1
     ) -> None:
         for name, g in (("gain_position", gain_position), ("gain_velocity", gain_velocity),
                         ("gain_attitude", gain_attitude)):  # fmt: skip
@@ -174,9 +201,11 @@ class TankerTrack:
             self.euler = euler.copy()
             self._n_att = 1
         else:
+            # predicted with the broadcast body rates (3-2-1 kinematics), then blended
             self._n_att += 1
-            d = np.array([math.remainder(a, 2.0 * math.pi) for a in euler - self.euler])
-            self.euler = self.euler + max(self.gains[2], 1.0 / self._n_att) * d
+            pred = self.euler + _euler_rates(self.euler, self.rates_b) * (t_s - self.t_att_s)
+            d = np.array([math.remainder(a, 2.0 * math.pi) for a in euler - pred])
+            self.euler = pred + max(self.gains[2], 1.0 / self._n_att) * d
             self.euler[0] = math.remainder(self.euler[0], 2.0 * math.pi)
         self.rates_b = rates_b.copy()
         self.t_att_s = t_s
@@ -239,6 +268,7 @@ class RefuelLoop:
         self._link: Link | None = None
         self._attitude: tuple[float, FloatArray] | None = None
         self._gps: tuple[float, FloatArray, FloatArray] | None = None
+        self._ap_offset: FloatArray | None = None
         self._velocity: FloatArray | None = None
         self._last_nis = math.nan
         self._estimate_t_s: float | None = None
@@ -416,6 +446,8 @@ class RefuelLoop:
             mv_out = self._mv_update(ekf, t_frame, tanker_f.E_T_B, C_T_T, p_mv, res.n_matched)
             if mv_out is not None:
                 self._note(mv_out, t_frame)
+                if mv_out.accepted and res.n_matched >= MV_FEW_CORNERS:
+                    self._mv_attitude_update(ekf, t_frame, tanker_f.E_T_B, C_T_T)
         p_gps = None
         if self._gps is not None:
             tg, pg, vg = self._gps
@@ -445,7 +477,23 @@ class RefuelLoop:
         if ref is not None:
             if out is not None and out.reset_integral:
                 self.guidance.reset()
-            g = self.guidance.step(GuidanceInput(ms, uav, tanker), ref)
+            ap_p = None
+            if self._gps is not None:
+                # The autopilot navigates on its own GPS/INS solution: the setpoint is put
+                # in that frame (fused estimate + the low-passed offset of the autopilot's
+                # LOCAL_POSITION_NED from it), so the autopilot's GPS bias does not become a
+                # position error at the receptacle.
+                tg, pg, vg = self._gps
+                raw = pg + vg * (t_now - tg) - uav.position_e
+                if self._ap_offset is None:
+                    self._ap_offset = raw
+                else:
+                    self._ap_offset = self._ap_offset + AP_OFFSET_GAIN * (raw - self._ap_offset)
+                ap_p = uav.position_e + self._ap_offset
+            g = self.guidance.step(
+                GuidanceInput(ms, uav, tanker, ap_p, None if ap_p is None else uav.velocity_e),
+                ref,
+            )
             safe = self.envelope.apply(g.setpoint, tanker, ms)
             corrections = tuple(v.value for v in safe.corrections)
             if safe.setpoint is not None:
@@ -470,6 +518,7 @@ class RefuelLoop:
                 "p_gps_e": p_gps,
                 "p_mv_e": p_mv,
                 "p_tanker_e": tanker_f.position_e,
+                "tanker_euler": tanker_f.euler,
                 "sigma_m": sigma,
             },
             shadow=None
@@ -511,11 +560,14 @@ class RefuelLoop:
         of the prediction is dropped here (None) rather than forced in by the EKF's
         recovery rule, which is meant for a drifted filter, not for a wrong match."""
         rng = float(np.linalg.norm(C_T_T[:3, 3]))
-        scale = max(1.0, (rng / MV_REF_RANGE_M) ** 2)
+        scale = (rng / MV_REF_RANGE_M) ** 2
         R = mv_covariance_e(E_T_T, C_T_T, n_matched, TABLE11_MV_SIGMA_C * scale)
         ekf.predict_to(t_s)
-        y = p_mv - ekf.position_e
-        S = ekf.P[9:12, 9:12] + R
+        # against the position at the frame's time: the filter may be ahead of it (a frame
+        # that arrived late), and at 205 m/s every 10 ms is 2 m along track
+        hx, H = measurement_model("mv", ekf.x, max(0.0, ekf.t_s - t_s))
+        y = p_mv - hx
+        S = H @ ekf.P @ H.T + R
         try:
             nis = float(y @ np.linalg.solve(S, y))
         except np.linalg.LinAlgError:
@@ -529,6 +581,23 @@ class RefuelLoop:
             )  # fmt: skip
             return None
         return ekf.update_group("mv", t_s, p_mv, R)
+
+    def _mv_attitude_update(
+        self, ekf: RefuelEkf, t_s: float, E_T_T: FloatArray, C_T_T: FloatArray
+    ) -> None:
+        """The UAV attitude the MV pose implies (the datalink's tanker attitude composed with
+        the relative rotation), fused as a second attitude sensor.
+
+        An extension of eq 56, which takes only the MV position: ``P_BR`` turns the
+        receptacle's 4 m lever with the fused attitude, and the INS attitude alone (Table 12,
+        sigma 2.6 deg) would put several centimetres of noise on it; the MV rotation is good
+        to a few hundredths of a degree up close, so its error is the datalink's."""
+        E_R_U = (np.asarray(E_T_T) @ invert_transform(C_T_T) @ self.C_T_U)[:3, :3]
+        psi, theta, phi = euler_from_rotation(E_R_U)
+        R = np.eye(3) * MV_ATTITUDE_SIGMA_RAD**2
+        out = ekf.update_group("attitude", t_s, np.array([psi, theta, phi]), R)
+        if not out.accepted:
+            self._rlog.warning("mv_attitude", "refuel: MV attitude not fused (%s)", out.reason)
 
     def _br_at(self, p_e: FloatArray, uav: BodyState, tanker: BodyState) -> FloatArray:
         """``P_BR`` (eq 1) with the UAV CG at ``p_e`` (m, E) and the fused attitude."""

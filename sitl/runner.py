@@ -675,6 +675,11 @@ class SitlRun:
             if left <= 0.0:
                 return False
             self.vehicle.service(min(left, 0.1))
+        # The t = 0 HEARTBEAT went out before anyone listened, and simulation time stands
+        # still until now: greet the new peer at once rather than at t = 1 s.
+        hb = self.vehicle.build("HEARTBEAT", self.world.time_s)
+        if hb is not None:
+            self.vehicle.send(hb)
         return True
 
     def step(self) -> None:

@@ -15,6 +15,7 @@ from companion.guidance import BodyState, relative_state
 from companion.link import Link
 from companion.refuel import RefuelError, RefuelLoop, TankerTrack, air_data
 from companion.telemetry import TelemetrySample, nonfinite_fields
+from vision.geometry import invert_transform, rotation_from_euler
 
 UAV, TANKER = 1, 2
 V = 200.0
@@ -129,3 +130,67 @@ def test_frame_without_stamp_is_flagged() -> None:
     frame = Frame(np.zeros((480, 640, 3), np.uint8), None, 0, 0)
     rec = loop.process(_link(), frame)
     assert "time stamp" in rec["error"]
+
+
+def test_tanker_track_follows_a_pitching_tanker_with_its_rates() -> None:
+    """The complementary filter moves the attitude on with the broadcast rates, so a steady
+    pitch rate is followed without the lag a plain low-pass would have (0.009 rad here)."""
+    rng = np.random.default_rng(1)
+    q = 0.01  # rad/s
+    track = TankerTrack()
+    for k in range(101):
+        t = 0.1 * k
+        noisy = np.array([0.0, 0.02 + q * t, 0.0]) + rng.normal(0.0, math.radians(0.1), 3)
+        track.attitude(t, noisy, np.array([0.0, q, 0.0]) + rng.normal(0.0, 0.0035, 3))
+        track.position(t, np.array([V * t, 0.0, -6000.0]), np.array([V, 0.0, 0.0]))
+    st = track.at(10.0)
+    assert st is not None
+    assert abs(st.euler[1] - (0.02 + q * 10.0)) < 0.002
+
+
+def _flying_loop(t_end_ms: int) -> tuple[RefuelLoop, np.ndarray, np.ndarray]:
+    loop = RefuelLoop(CompanionConfig())
+    tanker_p = np.array([0.0, 0.0, -6000.0])
+    uav_p = tanker_p + np.array([-50.0, 0.0, 10.0])
+    for t_ms in range(1000, t_end_ms + 1, 20):
+        _feed(loop, t_ms, uav_p, tanker_p)
+    loop.process(_link(), _frame(1000))  # starts the EKF
+    for t_ms in range(1000, t_end_ms + 1, 20):
+        _feed(loop, t_ms, uav_p, tanker_p)
+    return loop, uav_p, tanker_p
+
+
+def test_mv_gate_compares_at_the_frame_time_not_the_filters() -> None:
+    """A pose from a frame 50 ms older than the filter is 10 m behind at 200 m/s: it must be
+    gated against the position at its own time, and accepted."""
+    loop, uav_p, tanker_p = _flying_loop(3000)
+    ekf = loop.ekf
+    assert ekf is not None
+    ekf.predict_to(3.05)
+    t_frame = 3.0
+    E_T_T = np.eye(4)
+    E_T_T[:3, 3] = tanker_p + [V * t_frame, 0, 0]
+    C_T_T = np.eye(4)
+    C_T_T[:3, 3] = [50.0, 0.0, -10.0]
+    p_mv = uav_p + [V * t_frame, 0, 0]
+    out = loop._mv_update(ekf, t_frame, E_T_T, C_T_T, p_mv, 12)
+    assert out is not None and out.accepted, out
+    # the same pose taken as if it were of the filter's time is far off: refused
+    assert loop._mv_update(ekf, 3.05, E_T_T, C_T_T, p_mv, 12) is None
+
+
+def test_mv_attitude_pulls_the_fused_attitude() -> None:
+    loop, _, _ = _flying_loop(3000)
+    ekf = loop.ekf
+    assert ekf is not None
+    before = ekf.x[6:9].copy()
+    # An MV pose implying the UAV is pitched 0.5 deg up relative to the (level) tanker.
+    E_T_T = np.eye(4)
+    E_T_T[:3, 3] = ekf.position_e + [50.0, 0.0, -10.0]
+    E_T_U = np.eye(4)
+    E_T_U[:3, :3] = rotation_from_euler(0.0, math.radians(0.5), 0.0)
+    E_T_U[:3, 3] = ekf.position_e
+    C_T_T = loop.C_T_U @ invert_transform(E_T_U) @ E_T_T
+    loop._mv_attitude_update(ekf, ekf.t_s, E_T_T, C_T_T)
+    moved = ekf.x[7] - before[1]
+    assert 0.8 * math.radians(0.5) < moved <= math.radians(0.5) + 1e-6
