@@ -122,12 +122,16 @@ class TankerAutopilot:
         sol = lqr(A_aug, B_aug, Q, R)
         self.K = sol.K
         self.poles = sol.poles
-        self._integral = np.zeros(3)
-        self._u_prev = self.u0.copy()
         self._t_prev: float | None = None
         self._saturated = False
         self._calls = 0
         self._last: dict[str, float] | None = None
+        self._x0_l: list[float] = self.x0.tolist()
+        self._int_idx: list[int] = _INTEGRATED.tolist()
+        self._integral_l: list[float] = [0.0, 0.0, 0.0]
+        self._u_prev_l: list[float] = self.u0.tolist()
+        self._lo_l: list[float] = self.lo.tolist()
+        self._hi_l: list[float] = self.hi.tolist()
         if cfg.update_every < 1:
             raise ValueError(f"update_every must be >= 1; got {cfg.update_every}")
 
@@ -149,34 +153,37 @@ class TankerAutopilot:
             return self._last
         u_b, v_b, w_b = state.velocity_body_mps.tolist()
         V = math.sqrt(u_b * u_b + v_b * v_b + w_b * w_b)
-        x = np.array(  # the _HELD states, V, alpha, beta from the inertial velocity
-            (
-                V,
-                math.atan2(w_b, u_b),
-                math.asin(max(-1.0, min(1.0, v_b / V))),
-                state.p_rps,
-                state.q_rps,
-                state.r_rps,
-                state.psi_rad,
-                state.theta_rad,
-                state.phi_rad,
-                float(state.position_ned_m[2]),
-            )
+        x = (  # the _HELD states, V, alpha, beta from the inertial velocity
+            V,
+            math.atan2(w_b, u_b),
+            math.asin(max(-1.0, min(1.0, v_b / V))),
+            state.p_rps,
+            state.q_rps,
+            state.r_rps,
+            state.psi_rad,
+            state.theta_rad,
+            state.phi_rad,
+            float(state.position_ned_m[2]),
         )
-        dx = x - self.x0
+        # 10- to 13-vectors: Python floats around the one gain product cost less than numpy
+        dx = [a - b for a, b in zip(x, self._x0_l, strict=True)]
         dx[6] = (dx[6] + math.pi) % (2.0 * math.pi) - math.pi
         dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
         self._t_prev = t
+        integral = self._integral_l
         if dt > 0.0 and not self._saturated:
-            self._integral += dx[_INTEGRATED] * dt
-        u = self.u0 - self.K @ np.concatenate([dx, self._integral])
-        u_lim = np.minimum(np.maximum(u, self.lo), self.hi)
+            integral = [i + dx[k] * dt for i, k in zip(integral, self._int_idx, strict=True)]
+            self._integral_l = integral
+        u = (self.u0 - self.K @ np.array(dx + integral)).tolist()
+        u_lim = [min(max(v, lo), hi) for v, lo, hi in zip(u, self._lo_l, self._hi_l, strict=True)]
         if dt > 0.0:
             step = self.config.rate_per_s * dt
-            u_lim = np.minimum(np.maximum(u_lim, self._u_prev - step), self._u_prev + step)
-        self._saturated = bool(np.any(u_lim != u))
-        self._u_prev = u_lim
-        self._last = dict(zip(self.control_names, u_lim.tolist(), strict=True))
+            u_lim = [
+                min(max(v, c - step), c + step) for v, c in zip(u_lim, self._u_prev_l, strict=True)
+            ]
+        self._saturated = u_lim != u
+        self._u_prev_l = u_lim
+        self._last = dict(zip(self.control_names, u_lim, strict=True))
         return self._last
 
 

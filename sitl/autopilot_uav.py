@@ -43,6 +43,25 @@ rows zero and position rows equal to ``v - v_trim`` (a steady climb, side-step o
 change); for acceleration, dynamics rows equal to the rate of change of the velocity
 reference state and position rows zero.
 
+Gust feed-forward (from measured air data). The wind along the body axes is the
+earth-relative velocity (INS) minus the air-relative one (air data: ``V, alpha, beta``),
+low-passed (``gust_filter_s``) and clipped (``gust_max_mps``). Its reference offsets come
+from the same equilibrium conditions with the gust input matrix ``B_w`` of the JSBSim
+linearization (:func:`sitl.lqr.linearize_gust`): dynamics rows ``-B_w w``, position rows
+zero, i.e. the attitude and trim in which the wind leaves the aircraft unaccelerated on
+its course (an updraft of 1 m/s: nose down by 1/V rad, so that the air-relative angle of
+attack and the lift stay at trim). Without it the law only saw a gust once it had moved
+the aircraft. With it (and the along-track and lateral weights it allowed, see
+:class:`GuidedConfig`) the docking-path RMS in light turbulence fell from 0.114 to 0.092 m
+(0.088 to 0.059 m with a steady tanker) and in moderate turbulence from 0.254 to 0.197 m
+(``python -m sitl.bench dynamics``, seed 0; unfiltered, 0.081 m light, but it departed in
+moderate turbulence on seeds 2 and 10: ``gust_filter_s``).
+
+Evaluation. The feed-forward terms are folded into the gain (``K_y``, ``w0`` of
+:class:`UavGuidedAutopilot`), so each update is one product of a (m, 36) gain with
+``[x - x0, e_P, int e_P, delta_c, delta_a, v, a, w]``, the same law as eq 35-36 with the
+offsets ``dx_ff, u_ff`` subtracted (equal up to float rounding).
+
 Safety. Setpoints are checked by :func:`sitl.setpoints.validate_setpoint` against the
 tanker pose; refusals are logged (``logging``, logger ``sitl.autopilot_uav``) and counted,
 and the previous target is kept. The position error fed to the law is clipped per axis
@@ -68,7 +87,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from sitl.fdm import Aircraft, TrimResult
-from sitl.lqr import LqrError, augment_integral, linearize_aircraft, lqr
+from sitl.lqr import LqrError, augment_integral, linearize_aircraft, linearize_gust, lqr
 from sitl.setpoints import (
     RefusalReason,
     Setpoint,
@@ -212,6 +231,10 @@ class LinearModel:
         Input rate limits (units per second); ``inf`` for none.
     trim_controls : dict
         The aircraft's trimmed normalized commands, by control name.
+    B_w : ndarray, shape (12, 3), optional
+        Gust input matrix: the state-derivative per m/s of wind (air-mass velocity relative
+        to the earth) along the body axes (:func:`sitl.lqr.linearize_gust`); zeros when
+        not given (no gust feed-forward).
     """
 
     A: FloatArray
@@ -223,10 +246,14 @@ class LinearModel:
     u_max: FloatArray
     u_rate: FloatArray
     trim_controls: dict[str, float] = field(default_factory=dict)
+    B_w: FloatArray | None = None
 
     def __post_init__(self) -> None:
         m = len(self.input_names)
+        if self.B_w is None:
+            object.__setattr__(self, "B_w", np.zeros((12, 3)))
         shapes = {
+            "B_w": (12, 3),
             "A": (12, 12),
             "B": (12, m),
             "x0": (9,),
@@ -277,8 +304,8 @@ def linear_model_for(
     """JSBSim linearization of ``aircraft`` at ``trim`` through ``mixer`` (thesis eq 31).
 
     Uses :func:`sitl.lqr.linearize_aircraft` (central differences of
-    :meth:`sitl.fdm.Aircraft.derivatives`, virtual-input steps 1e-3); the aircraft is
-    re-trimmed afterwards.
+    :meth:`sitl.fdm.Aircraft.derivatives`, virtual-input steps 1e-3) and the gust input
+    matrix (:func:`sitl.lqr.linearize_gust`); the aircraft is re-trimmed afterwards.
     """
     trim_controls = dict(trim.controls)
     m = len(mixer.names)
@@ -289,6 +316,7 @@ def linear_model_for(
         np.zeros(m),
         np.full(m, 1e-3),
     )
+    B_w = linearize_gust(aircraft, trim, trim_controls)
     lo, hi = _input_bounds(aircraft, mixer, trim_controls)
     x0 = trim.state.thesis_vector()[:9]
     return LinearModel(
@@ -301,6 +329,7 @@ def linear_model_for(
         u_max=hi,
         u_rate=np.array(mixer.rate, dtype=np.float64),
         trim_controls=trim_controls,
+        B_w=B_w,
     )
 
 
@@ -321,13 +350,14 @@ class GuidedConfig:
     r_rate : float
         Weight on the deflection rates normalized by the actuator rate limits.
 
-    Default weights: position 8 / 12.5 / 6.25 cm (x, y, z), integrals 1.84 times that
-    (m s), ``r_rate`` 1. Tighter weights tracked the refueling window better in light
-    turbulence (0.106 m RMS on the docking path with 8 / 6 / 5 cm and ``r_rate`` 2,
-    against 0.114 m) but rate-saturated the effectors and departed in moderate turbulence
-    on some seeds (the lateral 6 cm on seed 1; a vertical 5 cm with ``r_rate`` 1 on seed
-    0), so the defaults keep the lateral and vertical weights that survive moderate
-    turbulence and only tighten the along-track one (12.5 cm before).
+    Default weights: position 6 / 10 / 6.25 cm (x, y, z), integrals 1.84 times that
+    (m s), ``r_rate`` 1. Without the gust feed-forward, tighter weights tracked the
+    refueling window better in light turbulence (0.106 m RMS on the docking path with
+    8 / 6 / 5 cm and ``r_rate`` 2, against 0.114 m) but rate-saturated the effectors and
+    departed in moderate turbulence on some seeds (the lateral 6 cm on seed 1; a vertical
+    5 cm with ``r_rate`` 1 on seed 0). With it, 6 / 10 cm along-track and lateral (8 /
+    12.5 cm before) flew seeds 0-15 in moderate turbulence; a vertical 5 cm still departed
+    (seeds 0, 2, 10), so the vertical weight stays.
     timeout_s : float, s
         Setpoint silence after which the formation hold starts.
     max_error_m : float, m
@@ -360,6 +390,20 @@ class GuidedConfig:
         at every update (the window heaves with the tanker's pitch); fading those in
         made the target lag the window by about 7 cm rms in light turbulence, while
         real steps (decimetres and more) still fade in. 0 fades every jump.
+    gust_feedforward : float
+        Gain of the gust feed-forward (1: the equilibrium offsets of the measured wind;
+        0: off). See the module docstring.
+    gust_filter_s : float, s
+        Time constant of the first-order low-pass on the measured wind (0: none). The
+        JSBSim Dryden gusts carry energy up to the step rate; fed raw, they drove the
+        pitch effectors into rate saturation and a pitch divergence in moderate turbulence
+        on two of 16 seeds (0.05-0.15 s did not cure seed 10); 0.2 and 0.25 s flew seeds
+        0-15 in moderate turbulence without departure, at 0.093 / 0.092 m against 0.081 m
+        RMS unfiltered on the light-turbulence docking path (seed 0; 0.25 s with the
+        default weights).
+    gust_max_mps : float, m/s
+        Per-axis clip of the filtered wind fed forward (moderate turbulence is about
+        2.2 m/s rms): beyond it the offsets would leave the small-perturbation range.
     update_every : int
         The law runs on every ``update_every``-th call and holds its commands in between
         (1: every 120 Hz world step; default 2: 60 Hz, which flies the benchmarks to the
@@ -373,11 +417,9 @@ class GuidedConfig:
             1.0 / np.array([2.0, 0.05, 0.02, 0.03, 0.1, 0.03, 0.05, 0.05, 0.05]) ** 2
         )
     )
-    q_position: FloatArray = field(
-        default_factory=lambda: 1.0 / np.array([0.08, 0.125, 0.0625]) ** 2
-    )
+    q_position: FloatArray = field(default_factory=lambda: 1.0 / np.array([0.06, 0.1, 0.0625]) ** 2)
     q_integral: FloatArray = field(
-        default_factory=lambda: 1.0 / (1.84 * np.array([0.08, 0.125, 0.0625])) ** 2
+        default_factory=lambda: 1.0 / (1.84 * np.array([0.06, 0.1, 0.0625])) ** 2
     )
     r_rate: float = 1.0
     r_input: FloatArray | float = field(
@@ -391,6 +433,9 @@ class GuidedConfig:
     smoothing_s: float = 0.3
     smoothing_min_m: float = 0.1
     update_every: int = 2
+    gust_feedforward: float = 1.0
+    gust_filter_s: float = 0.25
+    gust_max_mps: float = 3.0
     limits: SetpointLimits = field(default_factory=SetpointLimits)
 
     def __post_init__(self) -> None:
@@ -402,6 +447,14 @@ class GuidedConfig:
             raise ValueError(f"GuidedConfig.update_every must be >= 1; got {self.update_every!r}")
         if not (np.isfinite(self.smoothing_s) and self.smoothing_s >= 0.0):
             raise ValueError(f"GuidedConfig.smoothing_s must be >= 0; got {self.smoothing_s!r}")
+        for name in ("gust_feedforward", "gust_filter_s"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0.0):
+                raise ValueError(f"GuidedConfig.{name} must be >= 0 and finite; got {v!r}")
+        if not (np.isfinite(self.gust_max_mps) and self.gust_max_mps > 0.0):
+            raise ValueError(
+                f"GuidedConfig.gust_max_mps must be positive; got {self.gust_max_mps!r}"
+            )
         if not (np.isfinite(self.smoothing_min_m) and self.smoothing_min_m >= 0.0):
             raise ValueError(
                 f"GuidedConfig.smoothing_min_m must be >= 0; got {self.smoothing_min_m!r}"
@@ -426,6 +479,9 @@ class GuidedDesign:
         ``[dx_ff; u_ff]`` per unit velocity offset (PRF, m/s) from the trim velocity.
     F_a : ndarray, shape (9 + m, 3)
         ``[dx_ff; u_ff]`` per unit target acceleration (PRF, m/s^2).
+    F_g : ndarray, shape (9 + m, 3)
+        ``[dx_ff; u_ff]`` per m/s of measured wind along the body axes (gust feed-forward;
+        zeros when the model has no gust matrix).
     """
 
     model: LinearModel
@@ -434,12 +490,21 @@ class GuidedDesign:
     poles: np.ndarray
     F_v: FloatArray
     F_a: FloatArray
+    F_g: FloatArray
 
 
 def _feedforward_maps(
     model: LinearModel, w_x: FloatArray, w_u: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Weighted least-norm equilibrium maps for velocity and acceleration feed-forward."""
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Weighted least-norm equilibrium maps for velocity, acceleration and gust feed-forward.
+
+    Each map solves ``[A_x B] [dx; u] = rhs`` (the 12 rows of the linear model, eq 31) for
+    the ``[dx; u]`` of least weighted norm: velocity, position rows ``v - v_trim``;
+    acceleration, dynamics rows ``d/dt dx_ff``; gust, dynamics rows ``-B_w w`` and position
+    rows zero (the state and trim offset in which a steady wind ``w`` leaves the aircraft
+    in unaccelerated flight on its course: for an updraft, nose down by ``w / V`` so that
+    the air-relative angle of attack, and with it the lift, stays at trim).
+    """
     A, B = model.A, model.B
     M = np.hstack([A[:, :9], B])  # rows: 9 dynamics + 3 position rates; cols: dx (9), du (m)
     W_inv = np.diag(1.0 / np.concatenate([w_x, w_u]))
@@ -450,7 +515,11 @@ def _feedforward_maps(
     rhs_a = np.zeros((12, 3))
     rhs_a[:9, :] = F_v[:9, :]  # d/dt dx_ff = F_v[:9] a
     F_a = G @ rhs_a
-    return F_v, F_a
+    B_w = model.B_w if model.B_w is not None else np.zeros((12, 3))
+    rhs_g = -B_w.copy()
+    rhs_g[9:, :] = 0.0
+    F_g = G @ rhs_g
+    return F_v, F_a, F_g
 
 
 def design_guided(
@@ -506,8 +575,11 @@ def design_guided(
     R = np.diag(np.full(m, config.r_rate) / rate**2)
     sol = lqr(A_big, B_big, Q, R)
     w_x = np.asarray(config.q_state, dtype=np.float64)
-    F_v, F_a = _feedforward_maps(model, w_x, r / span**2 * 1e3)
-    return GuidedDesign(model=model, mixer=mixer, K=sol.K, poles=sol.poles, F_v=F_v, F_a=F_a)
+    F_v, F_a, F_g = _feedforward_maps(model, w_x, r / span**2 * 1e3)
+    F_g = F_g * float(config.gust_feedforward)
+    return GuidedDesign(
+        model=model, mixer=mixer, K=sol.K, poles=sol.poles, F_v=F_v, F_a=F_a, F_g=F_g
+    )
 
 
 @dataclass
@@ -526,14 +598,26 @@ class _Target:
     a: FloatArray
     dp: FloatArray = field(default_factory=lambda: np.zeros(3))
     tau: float = 0.0
+    _lists: tuple[list[float], ...] = field(init=False, repr=False, default=())
+
+    def __post_init__(self) -> None:
+        self._lists = (self.p.tolist(), self.v.tolist(), self.a.tolist(), self.dp.tolist())
 
     def at(self, t: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        p, v, a = self.at_list(t)
+        return np.array(p), np.array(v), np.array(a)
+
+    def at_list(self, t: float) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`at` as Python floats (the per-update path: 3-vectors cost less so)."""
         dt = t - self.t0
-        v = self.v + self.a * dt
-        p = self.p + (self.v + v) * (0.5 * dt)
+        p0, v0, a0, dp = self._lists
+        v = [vi + ai * dt for vi, ai in zip(v0, a0, strict=True)]
+        h = 0.5 * dt
+        p = [pi + (vi + wi) * h for pi, vi, wi in zip(p0, v0, v, strict=True)]
         if self.tau > 0.0 and dt >= 0.0:
-            p = p + self.dp * float(np.exp(-dt / self.tau))
-        return p, v, self.a
+            f = math.exp(-dt / self.tau)
+            p = [pi + di * f for pi, di in zip(p, dp, strict=True)]
+        return p, v, list(a0)
 
 
 class UavGuidedAutopilot:
@@ -573,14 +657,14 @@ class UavGuidedAutopilot:
         self.timed_out = False
         self.refusals: Counter[RefusalReason] = Counter()
         self.accepted = 0
-        self.saturated = np.zeros(m, dtype=bool)
-        self.last_input = design.model.u0.copy()
+        self._saturated: list[bool] = [False] * m
         self._any_saturated = False
         lag = design.mixer.lag_s if design.mixer.lag_s else (0.0,) * m
         self._lag = np.maximum(np.asarray(lag, dtype=np.float64), 1e-9)
         self._u_act: list[float] = design.model.u0.tolist()  # estimate of actuator outputs
-        self._decay_dt = -1.0  # dt of the cached actuator decay factors below
-        self._decay: list[float] = [0.0] * m
+        # actuator decay factors by dt (a fixed-step world has a handful of dt values: the
+        # differences of multiples of its step differ in the last bits)
+        self._decay: dict[float, list[float]] = {}
         self._calls = 0
         self._last: dict[str, float] | None = None
         model = design.model
@@ -597,13 +681,39 @@ class UavGuidedAutopilot:
         self._mix_a, self._mix_b = L - N, P + N
         # the feed-forward as one product with [v; a] (ERF), plus the trim-velocity offset
         R_p_e = np.eye(3) if self._R_p_e is None else self._R_p_e
-        self._F_va = np.hstack([design.F_v @ R_p_e, design.F_a @ R_p_e])
+        self._F_va = np.hstack([design.F_v @ R_p_e, design.F_a @ R_p_e, design.F_g])
+        self._gust = [0.0, 0.0, 0.0]  # low-passed measured wind, body axes, m/s
+        self._t_prev_g: float | None = None
+        self._use_gust = bool(np.any(design.F_g))
         self._ff0 = (-(design.F_v @ self._v_trim_p)).tolist()
         self._x0 = model.x0.tolist()
         self._u0 = model.u0.tolist()
         self._rate = model.u_rate.tolist()
         self._u_min = model.u_min.tolist()
         self._u_max = model.u_max.tolist()
+        # The law as one product (eq 35 with the feed-forward folded in): with
+        # ff = F_va [v; a; w] + ff0, dx = x - x0 - ff[:9] and u_ref = u0 + ff[9:],
+        # K z = K_y y + w0 on y = [x - x0, e_P, int e_P, delta_c, delta_a, v, a, w].
+        K = design.K
+        K_c, K_a = K[:, 15 : 15 + m], K[:, 15 + m :]
+        K_ref = np.hstack([K[:, :9], K_c + K_a])  # acts on [dx_ff; u_ff]
+        self._K_y = np.hstack([K[:, :15], K_c, K_a, -K_ref @ self._F_va])
+        self._w0 = -(K_c + K_a) @ model.u0 - K_ref @ np.asarray(self._ff0)
+        mix = np.hstack([self._mix_a, self._mix_b])  # on [u; max(u, 0)]
+        self._mix_rows = [
+            (name, b, [(c, k) for c, k in enumerate(row) if k != 0.0])
+            for name, b, row in zip(names, base.tolist(), mix.tolist(), strict=True)
+        ]
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """Which virtual inputs hit a rate or position limit at the last update, shape (m,)."""
+        return np.array(self._saturated, dtype=bool)
+
+    @property
+    def last_input(self) -> FloatArray:
+        """The virtual inputs (deflections about trim) of the last update, shape (m,)."""
+        return np.array(self._u_prev)
 
     @property
     def refused(self) -> int:
@@ -624,21 +734,28 @@ class UavGuidedAutopilot:
                 "still holding formation" if self.timed_out else "keeping the previous target",
             )
             return False
-        up, uv, ua = sp.uses_position, sp.uses_velocity, sp.uses_acceleration
+        p_old: FloatArray | None = None
         if self._target is not None:
-            p_prev, _, _ = self._target.at(sp.time_s)
+            p_old = np.array(self._target.at_list(sp.time_s)[0])
+        if sp.type_mask & 0x1FF == 0:  # position, velocity and acceleration all used
+            p, v, a = sp.position_e.copy(), sp.velocity_e.copy(), sp.acceleration_e.copy()
         else:
-            p_prev = tanker.position_e + (self._rel_hold if self._rel_hold is not None else 0.0)
-        p = np.where(up, sp.position_e, p_prev)
-        v = np.where(uv, sp.velocity_e, tanker.velocity_e)
-        a = np.where(ua, sp.acceleration_e, 0.0)
+            if p_old is not None:
+                p_prev = p_old
+            else:
+                rel = self._rel_hold if self._rel_hold is not None else 0.0
+                p_prev = tanker.position_e + rel
+            p = np.where(sp.uses_position, sp.position_e, p_prev)
+            v = np.where(sp.uses_velocity, sp.velocity_e, tanker.velocity_e)
+            a = np.where(sp.uses_acceleration, sp.acceleration_e, 0.0)
         tau = self.config.smoothing_s
-        if self._target is not None and tau > 0.0:
-            p_old, _, _ = self._target.at(sp.time_s)
+        if p_old is not None and tau > 0.0:
             d0 = self.config.smoothing_min_m
+            dp = p_old - p
             if d0 > 0.0:  # small jumps at once, large ones with the full time constant
-                tau *= min(1.0, max(0.0, float(np.linalg.norm(p_old - p)) / d0 - 1.0))
-            self._target = _Target(sp.time_s, p, v, a, p_old - p, tau)
+                # |dp| as numpy's norm computes it (sqrt of the dot product), without its cost
+                tau *= min(1.0, max(0.0, math.sqrt(float(dp @ dp)) / d0 - 1.0))
+            self._target = _Target(sp.time_s, p, v, a, dp, tau)
         else:
             self._target = _Target(sp.time_s, p, v, a)
         self._rel_hold = p - tanker.position_e
@@ -664,11 +781,11 @@ class UavGuidedAutopilot:
 
     def _current_target(
         self, t: float, p_e: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    ) -> tuple[list[float], list[float], list[float]]:
         target = self._target
         silent = self._t_last_sp is None or t - self._t_last_sp > self.config.timeout_s
         if not (silent or self.timed_out) and target is not None:
-            return target.at(t)
+            return target.at_list(t)
         tanker = self._tanker()
         if silent and not self.timed_out:
             self.timed_out = True
@@ -684,7 +801,7 @@ class UavGuidedAutopilot:
                 np.round(self._rel_hold, 2).tolist(),
             )
         rel = self._rel_hold if self._rel_hold is not None else p_e - tanker.position_e
-        return tanker.position_e + rel, tanker.velocity_e.copy(), np.zeros(3)
+        return (tanker.position_e + rel).tolist(), tanker.velocity_e.tolist(), [0.0, 0.0, 0.0]
 
     def held_commands(self, t: float) -> dict[str, float] | None:
         """The commands this call holds (between law updates, ``update_every``), or None.
@@ -718,79 +835,95 @@ class UavGuidedAutopilot:
         if self._last is not None and (self._calls - 1) % self.config.update_every:
             return self._last
         cfg = self.config
+        u_b, v_b, w_b = state.velocity_body_mps.tolist()
         if cfg.inertial_velocity:
-            u_b, v_b, w_b = state.velocity_body_mps.tolist()
             V = math.sqrt(u_b * u_b + v_b * v_b + w_b * w_b)
             vab = (V, math.atan2(w_b, u_b), math.asin(max(-1.0, min(1.0, v_b / max(V, 1e-9)))))
         else:
             vab = (state.V_mps, state.alpha_rad, state.beta_rad)
-        x = (
-            *vab,
-            state.p_rps,
-            state.q_rps,
-            state.r_rps,
-            state.psi_rad,
-            state.theta_rad,
-            state.phi_rad,
-        )
+        x0 = self._x0
+        # y[:9] = x - x0 (psi wrapped to (-pi, pi]); the feed-forward offsets are in K_y
+        y = [
+            vab[0] - x0[0],
+            vab[1] - x0[1],
+            vab[2] - x0[2],
+            state.p_rps - x0[3],
+            state.q_rps - x0[4],
+            state.r_rps - x0[5],
+            (state.psi_rad - self._psi0 + math.pi) % (2.0 * math.pi) - math.pi,
+            state.theta_rad - x0[7],
+            state.phi_rad - x0[8],
+        ]
         p_e = state.position_ned_m
         dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
         self._t_prev = t
         p_t, v_t, a_t = self._current_target(t, p_e)
-        # The vectors here have 3 to 27 entries: Python floats around the three products
-        # (feed-forward, gain, mixing) cost a fraction of numpy's per-call overhead.
+        # The vectors here have 3 to 36 entries: Python floats around the one gain product
+        # cost a fraction of numpy's per-call overhead (and comparisons less than min/max).
         R = self._R_p_e
-        e_raw = (p_e - p_t if R is None else R @ (p_e - p_t)).tolist()
+        if R is None:
+            e_raw = [a - b for a, b in zip(p_e.tolist(), p_t, strict=True)]
+        else:
+            e_raw = (R @ (p_e - np.array(p_t))).tolist()
         e_max = cfg.max_error_m
-        e_p = [min(max(e, -e_max), e_max) for e in e_raw]
-        # [dx_ff; u_ff] = F_v (R v - v_trim) + F_a R a, shape (9 + m,)
-        ff = (self._F_va @ np.concatenate((v_t, a_t))).tolist()
-        ff = [f + c for f, c in zip(ff, self._ff0, strict=True)]
-        dx = [xi - x0 - f for xi, x0, f in zip(x, self._x0, ff, strict=False)]
-        dx[6] = (x[6] - self._psi0 - ff[6] + math.pi) % (2.0 * math.pi) - math.pi
+        e_p = [e_max if e > e_max else (-e_max if e < -e_max else e) for e in e_raw]
+        g_b = self._gust
+        if self._use_gust:  # wind = inertial - air-relative velocity, body axes (air data)
+            Va, ca, sa = state.V_mps, math.cos(state.alpha_rad), math.sin(state.alpha_rad)
+            cb, sb = math.cos(state.beta_rad), math.sin(state.beta_rad)
+            w_now = (u_b - Va * ca * cb, v_b - Va * sb, w_b - Va * sa * cb)
+            tau = cfg.gust_filter_s
+            k_f = 1.0 if tau <= 0.0 or self._t_prev_g is None else 1.0 - math.exp(-dt / tau)
+            self._t_prev_g = t
+            g_max = cfg.gust_max_mps
+            g_b = [g + (w - g) * k_f for g, w in zip(g_b, w_now, strict=True)]
+            g_b = [g_max if g > g_max else (-g_max if g < -g_max else g) for g in g_b]
+            self._gust = g_b
         integral = self._integral
         if dt > 0.0 and not self._any_saturated:
             i_max, band = cfg.max_integral_ms, cfg.integral_band_m
             integral = [
-                min(max(i + (e * dt if abs(e) < band else 0.0), -i_max), i_max)
-                for i, e in zip(integral, e_p, strict=True)
+                i + (e * dt if abs(e) < band else 0.0) for i, e in zip(integral, e_p, strict=True)
             ]
+            integral = [i_max if i > i_max else (-i_max if i < -i_max else i) for i in integral]
             self._integral = integral
         u_prev, u_act = self._u_prev, self._u_act
         if dt > 0.0:  # actuator outputs behind the commands held since the last update
-            if dt != self._decay_dt:
-                self._decay_dt = dt
-                self._decay = (1.0 - np.exp(-dt / self._lag)).tolist()
-            u_act = [a + (c - a) * k for a, c, k in zip(u_act, u_prev, self._decay, strict=True)]
+            decay = self._decay.get(dt)
+            if decay is None:
+                if len(self._decay) > 64:
+                    self._decay.clear()
+                decay = self._decay[dt] = (1.0 - np.exp(-dt / self._lag)).tolist()
+            u_act = [a + (c - a) * k for a, c, k in zip(u_act, u_prev, decay, strict=True)]
             self._u_act = u_act
-        u_ref = [u0 + f for u0, f in zip(self._u0, ff[9:], strict=True)]
-        z = np.array(
-            dx
-            + e_p
-            + integral
-            + [c - r for c, r in zip(u_prev, u_ref, strict=True)]
-            + [a - r for a, r in zip(u_act, u_ref, strict=True)]
-        )
-        w = (self.design.K @ z).tolist()  # minus the commanded deflection rates
+        y += e_p + integral + u_prev + u_act + v_t + a_t + g_b
+        w = (self._K_y @ np.array(y) + self._w0).tolist()  # minus the commanded rates
         u_lim: list[float] = []
         saturated: list[bool] = []
         for wi, rate, lo, hi, c in zip(
             w, self._rate, self._u_min, self._u_max, u_prev, strict=True
         ):
-            wl = min(max(-wi, -rate), rate)
+            # rate, then position limit (comparisons: cheaper than min/max calls here)
+            wl = -wi
+            wl = rate if wl > rate else (-rate if wl < -rate else wl)
             u = c + wl * dt
-            ul = min(max(u, lo), hi)
+            ul = hi if u > hi else (lo if u < lo else u)
             u_lim.append(ul)
             saturated.append(wl != -wi or ul != u)
-        self.saturated = np.array(saturated)
+        self._saturated = saturated
         self._any_saturated = any(saturated)
         self._u_prev = u_lim
-        uu = np.array(u_lim)
-        self.last_input = uu
-        # raw = base + L u + P max(u, 0) + N max(-u, 0) = base + (L - N) u + (P + N) max(u, 0)
-        raw = self._mix_base + self._mix_a @ uu + self._mix_b @ np.maximum(uu, 0.0)
-        self._last = dict(zip(self._mix_names, raw.tolist(), strict=True))
-        return self._last
+        # raw = base + L u + P max(u, 0) + N max(-u, 0) = base + (L - N) u + (P + N) max(u, 0),
+        # summed over the one or two nonzero terms of each control's row
+        z = u_lim + [u if u > 0.0 else 0.0 for u in u_lim]
+        last: dict[str, float] = {}
+        for name, base, terms in self._mix_rows:
+            acc = 0.0
+            for col, coef in terms:
+                acc += coef * z[col]
+            last[name] = base + acc
+        self._last = last
+        return last
 
 
 def guided_autopilot_for(

@@ -250,6 +250,7 @@ _STATE_PROPS = (
     ("atmosphere/rho-slugs_ft3", SLUG_KG / FT_M**3),  # 34
 )
 _STATE_SCALE = np.array([s for _, s in _STATE_PROPS])
+_GET_DOUBLE = jsbsim.FGPropertyNode.get_double_value  # unbound: map() over the state nodes
 _N_STATE = len(_STATE_PROPS)
 
 
@@ -445,7 +446,7 @@ class Aircraft:
 
     def state(self) -> AircraftState:
         """Snapshot of the current state in SI units and E (see :class:`AircraftState`)."""
-        values = [n.get_double_value() for n in self._read_nodes]
+        values = list(map(_GET_DOUBLE, self._read_nodes))  # ~2x a Python loop over nodes
         arr = np.array(values[:_N_STATE]) * _STATE_SCALE
         raw = arr.tolist()
         mass = raw[29]
@@ -607,8 +608,13 @@ class Aircraft:
             self._commands[name] = float(v)
 
     # -- derivatives and linearization (for the LQR designs, thesis eq 31) ----------------
-    def derivatives(self, x: ArrayLike, controls: Mapping[str, float]) -> NDArray[np.float64]:
-        """Time derivative of the thesis eq 2 state at a given state and control, still air.
+    def derivatives(
+        self,
+        x: ArrayLike,
+        controls: Mapping[str, float],
+        wind_ned_mps: ArrayLike | None = None,
+    ) -> NDArray[np.float64]:
+        """Time derivative of the thesis eq 2 state at a given state and control.
 
         Parameters
         ----------
@@ -618,6 +624,12 @@ class Aircraft:
             Normalized commands by name; missing names keep their current command. The
             actuators are taken as settled (position = command) and the engine spool as
             steady (JSBSim trim semantics), so throttle acts through its static thrust map.
+        wind_ned_mps : array_like, shape (3,), optional
+            Steady wind (air-mass velocity, NED, m/s) to evaluate the forces in; default
+            still air. ``V, alpha, beta`` of ``x`` and of the result are then the
+            earth-relative ones (what the guided-mode model uses), the aerodynamics sees
+            the air-relative velocity: the derivative with respect to this argument is the
+            gust input matrix of the linear model (:mod:`sitl.autopilot_uav`).
 
         Returns
         -------
@@ -628,11 +640,19 @@ class Aircraft:
         -----
         This re-initializes the JSBSim state: call :meth:`trim` again before stepping, or
         use a separate :class:`Aircraft` for linearization. Steady wind, turbulence and wake
-        are zeroed during the evaluation and restored afterwards.
+        are zeroed during the evaluation (``wind_ned_mps`` set, when given) and restored
+        afterwards. JSBSim's initialization does not run its wind model, so a wind is
+        applied by one more model pass with the integration suspended (time, position and
+        velocities unchanged; forces re-evaluated).
         """
         xs = np.asarray(x, dtype=np.float64).reshape(-1)
         if xs.shape != (12,) or not np.all(np.isfinite(xs)):
             raise FdmError(f"x must be 12 finite numbers (thesis eq 2), got {x!r}")
+        wind: NDArray[np.float64] | None = None
+        if wind_ned_mps is not None:
+            wind = np.asarray(wind_ned_mps, dtype=np.float64).reshape(-1)
+            if wind.shape != (3,) or not np.all(np.isfinite(wind)):
+                raise FdmError(f"wind_ned_mps must be 3 finite numbers, got {wind_ned_mps!r}")
         V, alpha, beta, p, q, r, psi, theta, phi = xs[:9]
         if V <= 1.0:
             raise FdmError(f"airspeed V must be > 1 m/s, got {V}")
@@ -664,6 +684,15 @@ class Aircraft:
         fdm.set_trim_status(True)
         try:
             fdm.run_ic()
+            if wind is not None:
+                fdm.set_trim_status(False)
+                for k, ax in enumerate(("north", "east", "down")):
+                    fdm.set_property_value(f"atmosphere/wind-{ax}-fps", wind[k] / FT_M)
+                fdm.suspend_integration()
+                try:
+                    fdm.run()
+                finally:
+                    fdm.resume_integration()
         finally:
             fdm.set_trim_status(False)
             for prop, v in saved.items():

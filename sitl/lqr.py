@@ -52,6 +52,7 @@ __all__ = [
     "dlqr",
     "linearize",
     "linearize_aircraft",
+    "linearize_gust",
     "lqr",
 ]
 
@@ -336,3 +337,52 @@ def linearize_aircraft(
     finally:
         aircraft.trim(trim.mach, trim.altitude_m, trim.heading_rad, trim.state.position_ned_m[:2])
     return A, B
+
+
+def linearize_gust(
+    aircraft: Aircraft,
+    trim: TrimResult,
+    controls: Mapping[str, float],
+    dw_mps: float = 0.05,
+) -> FloatArray:
+    """Gust input matrix of the thesis eq 2 model about a trim, per body-axis wind.
+
+    ``B_w[:, j] = d xdot / d w_j`` by central differences of
+    :meth:`sitl.fdm.Aircraft.derivatives` with a steady wind ``+-dw_mps`` along body axis
+    ``j`` (rotated into E with the trim attitude), the state (earth-relative, as in
+    :func:`linearize_aircraft`) and the controls held: the aerodynamic forces and moments
+    of an air mass moving at ``w`` (m/s, body axes x fwd, y right, z down) relative to
+    the earth. The position rows are in the PRF of the trim heading (zero: a wind moves
+    the air, not the aircraft, at the instant it appears). The aircraft is re-trimmed
+    afterwards.
+
+    Parameters
+    ----------
+    aircraft : sitl.fdm.Aircraft
+    trim : sitl.fdm.TrimResult
+    controls : mapping
+        The trimmed normalized commands, by name.
+    dw_mps : float, m/s
+        Wind perturbation step (> 0).
+
+    Returns
+    -------
+    B_w : ndarray, shape (12, 3)
+        Rows ``[V, alpha, beta, p, q, r, psi, theta, phi, x_P, y_P, z_P]`` rates per m/s.
+    """
+    if not (np.isfinite(dw_mps) and dw_mps > 0.0):
+        raise LqrError(f"dw_mps must be positive and finite; got {dw_mps!r}")
+    x0 = trim.state.thesis_vector()
+    R_e_b = trim.state.R_e_b()
+    R_p_e = np.eye(12)
+    R_p_e[9:, 9:] = rotation_z(float(x0[6])).T
+    B_w = np.empty((12, 3))
+    try:
+        for j in range(3):
+            w_e = R_e_b[:, j] * dw_mps
+            up = aircraft.derivatives(x0, controls, w_e)
+            dn = aircraft.derivatives(x0, controls, -w_e)
+            B_w[:, j] = R_p_e @ (up - dn) / (2.0 * dw_mps)
+    finally:
+        aircraft.trim(trim.mach, trim.altitude_m, trim.heading_rad, trim.state.position_ned_m[:2])
+    return B_w

@@ -127,6 +127,9 @@ class Setpoint:
 _MASKS = tuple(np.array([not (g >> i) & 1 for i in range(3)], dtype=bool) for g in range(8))
 
 
+_USED = tuple(tuple(bool(x) for x in mask) for mask in _MASKS)  # the same, as Python bools
+
+
 def _used_mask(type_mask: int, shift: int) -> np.ndarray:
     """Which of the three fields starting at bit ``shift`` the mask uses (a fresh array)."""
     return _MASKS[(type_mask >> shift) & 7].copy()
@@ -235,43 +238,43 @@ def validate_setpoint(sp: Setpoint, tanker: TankerPose, limits: SetpointLimits) 
         return Refusal(RefusalReason.BAD_TYPE_MASK, f"type_mask {m} has unknown bits set")
     if m & TYPE_MASK_FORCE:
         return Refusal(RefusalReason.BAD_TYPE_MASK, f"type_mask {m} asks for force (bit 9)")
-    up, uv, ua = sp.uses_position, sp.uses_velocity, sp.uses_acceleration
     if (m & 0x1FF) == 0x1FF:  # position, velocity and acceleration all ignored
         return Refusal(RefusalReason.BAD_TYPE_MASK, f"type_mask {m} ignores every field")
+    # 3-vectors: Python floats cost a fraction of numpy's small-array calls here
+    up, uv, ua = (_USED[(m >> shift) & 7] for shift in (0, 3, 6))
+    pos, vel, acc = sp.position_e.tolist(), sp.velocity_e.tolist(), sp.acceleration_e.tolist()
     for name, vec, used in (
-        ("position_e", sp.position_e, up),
-        ("velocity_e", sp.velocity_e, uv),
-        ("acceleration_e", sp.acceleration_e, ua),
+        ("position_e", pos, up),
+        ("velocity_e", vel, uv),
+        ("acceleration_e", acc, ua),
     ):
-        if not np.all(np.isfinite(vec[used])):
-            return Refusal(RefusalReason.NON_FINITE, f"{name} = {vec.tolist()} is not finite")
-    rel_p = np.where(up, sp.position_e - tanker.position_e, 0.0)
-    dist = math.sqrt(float(rel_p @ rel_p))
+        if not all(math.isfinite(x) for x, u in zip(vec, used, strict=True) if u):
+            return Refusal(RefusalReason.NON_FINITE, f"{name} = {vec} is not finite")
+    tp, tv = tanker.position_e.tolist(), tanker.velocity_e.tolist()
+    dist = math.sqrt(sum((x - y) ** 2 for x, y, u in zip(pos, tp, up, strict=True) if u))
     if dist > limits.max_range_m:
         return Refusal(
             RefusalReason.POSITION_OUT_OF_RANGE,
-            f"position_e = {sp.position_e.tolist()} is {dist:.1f} m from the "
-            f"tanker (limit {limits.max_range_m:g} m)",
+            f"position_e = {pos} is {dist:.1f} m from the tanker (limit {limits.max_range_m:g} m)",
         )
-    rel_v = np.where(uv, sp.velocity_e - tanker.velocity_e, 0.0)
-    speed = math.sqrt(float(rel_v @ rel_v))
+    speed = math.sqrt(sum((x - y) ** 2 for x, y, u in zip(vel, tv, uv, strict=True) if u))
     if speed > limits.max_relative_speed_mps:
         return Refusal(
             RefusalReason.VELOCITY_OUT_OF_RANGE,
-            f"velocity_e = {sp.velocity_e.tolist()} differs from the tanker's by "
+            f"velocity_e = {vel} differs from the tanker's by "
             f"{speed:.2f} m/s (limit {limits.max_relative_speed_mps:g} m/s)",
         )
-    acc = np.where(ua, sp.acceleration_e, 0.0)
-    acc_norm = math.sqrt(float(acc @ acc))
+    acc_norm = math.sqrt(sum(x * x for x, u in zip(acc, ua, strict=True) if u))
     if acc_norm > limits.max_acceleration_mps2:
         return Refusal(
             RefusalReason.ACCELERATION_OUT_OF_RANGE,
-            f"acceleration_e = {sp.acceleration_e.tolist()} has magnitude "
+            f"acceleration_e = {acc} has magnitude "
             f"{acc_norm:.2f} m/s^2 (limit {limits.max_acceleration_mps2:g} m/s^2)",
         )
-    if up.all():
-        p_t = tanker.to_body(sp.position_e)[0]
-        if np.all(p_t > limits.keep_out_min_t) and np.all(p_t < limits.keep_out_max_t):
+    if all(up):
+        p_t = tanker.R_e_t.T @ (sp.position_e - tanker.position_e)  # = to_body, one point
+        lo, hi = limits.keep_out_min_t.tolist(), limits.keep_out_max_t.tolist()
+        if all(a < x < b for a, x, b in zip(lo, p_t.tolist(), hi, strict=True)):
             return Refusal(
                 RefusalReason.INSIDE_TANKER,
                 f"position_e = {sp.position_e.tolist()} is at {np.round(p_t, 2).tolist()} m in "

@@ -321,6 +321,47 @@ def test_guided_config_checks() -> None:
         GuidedConfig(smoothing_s=-1.0)
     with pytest.raises(ValueError, match="smoothing_min_m.*-0.5"):
         GuidedConfig(smoothing_min_m=-0.5)
+    with pytest.raises(ValueError, match="gust_feedforward.*nan"):
+        GuidedConfig(gust_feedforward=float("nan"))
+    with pytest.raises(ValueError, match="gust_filter_s.*-0.1"):
+        GuidedConfig(gust_filter_s=-0.1)
+    with pytest.raises(ValueError, match="gust_max_mps.*0.0"):
+        GuidedConfig(gust_max_mps=0.0)
+
+
+def test_folded_gain_equals_the_explicit_law(formation: Formation) -> None:
+    """The per-update product K_y y + w0 is eq 35 with the feed-forward offsets subtracted:
+    K [x - x0 - dx_ff, e_P, int e_P, delta_c - u_ref, delta_a - u_ref], u_ref = u0 + u_ff."""
+    ap = formation.ap
+    d = ap.design
+    m = len(d.model.input_names)
+    rng = np.random.default_rng(3)
+    dx = rng.normal(0.0, 0.01, 9)
+    e, integ = rng.normal(0.0, 0.1, 3), rng.normal(0.0, 0.5, 3)
+    c, act = rng.normal(0.0, 0.05, m), rng.normal(0.0, 0.05, m)
+    v = d.model.v_trim_p + rng.normal(0.0, 1.0, 3)  # heading 0: ERF = PRF
+    a, g = rng.normal(0.0, 0.5, 3), rng.normal(0.0, 1.0, 3)
+    ff = d.F_v @ (v - d.model.v_trim_p) + d.F_a @ a + d.F_g @ g
+    u_ref = d.model.u0 + ff[9:]
+    z = np.concatenate([dx - ff[:9], e, integ, c - u_ref, act - u_ref])
+    y = np.concatenate([dx, e, integ, c, act, v, a, g])
+    np.testing.assert_allclose(ap._K_y @ y + ap._w0, d.K @ z, rtol=1e-9, atol=1e-9)
+
+
+def test_gust_feedforward_keeps_air_relative_angles_at_trim(formation: Formation) -> None:
+    """F_g: a steady body-axis wind w maps to the equilibrium that keeps the air-relative
+    alpha / beta at trim (updraft: nose down by w/V; side wind: crab by v/V), and a
+    config without gust feed-forward has F_g = 0."""
+    d = formation.ap.design
+    V = float(d.model.x0[0])
+    dz = d.F_g[:, 2]  # per m/s of wind along body z (a downdraft)
+    assert dz[1] == pytest.approx(1.0 / V, rel=0.05)  # inertial alpha up: air alpha kept
+    assert dz[7] == pytest.approx(1.0 / V, rel=0.05)  # theta with it: level flight
+    dy = d.F_g[:, 1]  # per m/s of wind from the left (air moving right)
+    assert dy[2] == pytest.approx(1.0 / V, rel=0.05)  # inertial beta = wind / V
+    assert dy[6] == pytest.approx(-1.0 / V, rel=0.05)  # crab: course unchanged
+    off = Formation(GuidedConfig(gust_feedforward=0.0))
+    assert not np.any(off.ap.design.F_g)
 
 
 # -- tanker ---------------------------------------------------------------------------------

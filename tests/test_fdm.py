@@ -226,6 +226,32 @@ def test_derivatives_and_linearization(ice: Aircraft) -> None:
     np.testing.assert_allclose(ice.state().thesis_vector(), x0, atol=1e-6)
 
 
+def test_derivatives_in_a_steady_wind(ice: Aircraft) -> None:
+    """An updraft (air moving up) at the trim state: more lift, upward acceleration
+    (alpha_dot < 0 in earth-relative terms) of about V * d(alpha_air) * CL_alpha-ish; the
+    gust matrix of sitl.lqr is its derivative, and None / zero wind give still air."""
+    from sitl.lqr import LqrError, linearize_gust
+
+    tr = ice.trim(MACH, ALT_M)
+    x0 = tr.state.thesis_vector()
+    f0 = ice.derivatives(x0, tr.controls)
+    np.testing.assert_allclose(ice.derivatives(x0, tr.controls, np.zeros(3)), f0, atol=1e-9)
+    up = ice.derivatives(x0, tr.controls, [0.0, 0.0, -1.0])  # NED: wind-down -1 m/s
+    assert up[1] < -1e-3  # rad/s: the aircraft accelerates upward, inertial alpha drops
+    assert up[4] < 0.0  # stable pitching moment: nose down into the updraft
+    np.testing.assert_allclose(up[9:], f0[9:], atol=1e-9)  # position rates unchanged
+    B_w = linearize_gust(ice, tr, tr.controls)
+    R = tr.state.R_e_b()
+    np.testing.assert_allclose(B_w @ (R.T @ [0.0, 0.0, -1.0]), up - f0, rtol=0.05, atol=1e-6)
+    with pytest.raises(FdmError, match="wind_ned_mps"):
+        ice.derivatives(x0, tr.controls, [0.0, float("nan"), 0.0])
+    with pytest.raises(LqrError, match="dw_mps.*-0.1"):
+        linearize_gust(ice, tr, tr.controls, -0.1)
+    # derivatives() leaves the aircraft re-initialized; continue from the trim
+    ice.trim(MACH, ALT_M)
+    np.testing.assert_allclose(ice.state().thesis_vector(), x0, atol=1e-6)
+
+
 def test_turbulence_switches_on_and_off_and_follows_the_seed() -> None:
     def gusts(seed: int) -> np.ndarray:
         ac = Aircraft("ICE101", seed=seed)

@@ -25,7 +25,9 @@ UavGuidedAutopilot` at the refueling trim (Mach 0.65, 6000 m) and measures:
   with a 28 m lever arm they destabilized the UAV in moderate turbulence; with the
   current tanker and guided gains, adding it low-passed with a 0.3 s / 1 s time constant
   gave a light-turbulence RMS of 0.124 / 0.117 m against 0.114 m without: it lowers the
-  along-track error but raises the vertical one); the tanker's acceleration minus
+  along-track error but raises the vertical one; with the gust feed-forward of guided mode,
+  adding it unfiltered gave 0.099 against 0.093 m and a departure in moderate turbulence);
+  the tanker's acceleration minus
   ``d2P_BR_des/dt2``.
   ``rms_error_m`` is the RMS over ``0 <= t <= t_f`` of the distance between the UAV centre
   of gravity and that target, every step; ``max_error_m``, ``final_error_m`` (mean over
