@@ -98,6 +98,9 @@ MV_ATTITUDE_SIGMA_RAD = math.radians(0.1)
 MV_FEW_CORNERS = 6
 #: Chi-square gate of an MV pose against the prediction (3 dof, p = 0.9999).
 MV_GATE_NIS = 21.1
+#: Per-frame gain of the low-pass on GPS minus MV (10 Hz: a 5 s time constant, shorter
+#: than the GPS low-frequency noise's and long enough to average the MV noise).
+GPS_BIAS_GAIN = 0.02
 #: Per-frame gain of the low-pass on the offset of the autopilot's position from the fused
 #: one (10 Hz: a 2 s time constant, the autopilot's own GPS/INS blending of its GPS error).
 AP_OFFSET_GAIN = 0.05
@@ -157,7 +160,7 @@ class TankerTrack:
     """
 
     def __init__(
-        self, gain_position: float = 0.05, gain_velocity: float = 0.05, gain_attitude: float = 0.1
+        self, gain_position: float = 0.05, gain_velocity: float = 0.3, gain_attitude: float = 0.1
     ) -> None:
         for name, g in (("gain_position", gain_position), ("gain_velocity", gain_velocity),
                         ("gain_attitude", gain_attitude)):  # fmt: skip
@@ -269,6 +272,7 @@ class RefuelLoop:
         self._attitude: tuple[float, FloatArray] | None = None
         self._gps: tuple[float, FloatArray, FloatArray] | None = None
         self._ap_offset: FloatArray | None = None
+        self.gps_bias_e = np.zeros(3)  # slow GPS error seen by MV, m, E
         self._velocity: FloatArray | None = None
         self._last_nis = math.nan
         self._estimate_t_s: float | None = None
@@ -345,7 +349,7 @@ class RefuelLoop:
             if ekf is None:
                 self._init_ekf(t, p, v)
                 return
-            out = ekf.update_group("gps", t, p)
+            out = ekf.update_group("gps", t, p - self.gps_bias_e)
             self._note(out, t)
             if self._attitude is not None:
                 ekf.update_group("air", t, air_data(v, self._attitude[1]))
@@ -448,6 +452,7 @@ class RefuelLoop:
                 self._note(mv_out, t_frame)
                 if mv_out.accepted and res.n_matched >= MV_FEW_CORNERS:
                     self._mv_attitude_update(ekf, t_frame, tanker_f.E_T_B, C_T_T)
+                    self._track_gps_bias(t_frame, p_mv)
         p_gps = None
         if self._gps is not None:
             tg, pg, vg = self._gps
@@ -519,6 +524,8 @@ class RefuelLoop:
                 "p_mv_e": p_mv,
                 "p_tanker_e": tanker_f.position_e,
                 "tanker_euler": tanker_f.euler,
+                "gps_bias_e": self.gps_bias_e,
+                "ap_offset_e": self._ap_offset,
                 "sigma_m": sigma,
             },
             shadow=None
@@ -581,6 +588,24 @@ class RefuelLoop:
             )  # fmt: skip
             return None
         return ekf.update_group("mv", t_s, p_mv, R)
+
+    def _track_gps_bias(self, t_s: float, p_mv: FloatArray) -> None:
+        """Low-pass of the GPS fix minus the MV position at the frame's time.
+
+        The GPS error is not white (thesis 2.12.1: short-term noise plus filtered
+        low-frequency components with jumps), but the EKF takes it as white with the 0.014 /
+        0.013 / 0.022 m^2 variances; fed as it is, the slow part would pull the fused
+        position by tens of centimetres. Where the MV pose is good it observes that part
+        (relative to the tanker's datalink, which is what ``P_BR`` needs), so the GPS is
+        fused with it taken out: what remains is the white part the EKF assumes.
+        """
+        if self._gps is None:
+            return
+        tg, pg, vg = self._gps
+        if abs(t_s - tg) > 0.5:
+            return
+        innovation = pg + vg * (t_s - tg) - p_mv
+        self.gps_bias_e = self.gps_bias_e + GPS_BIAS_GAIN * (innovation - self.gps_bias_e)
 
     def _mv_attitude_update(
         self, ekf: RefuelEkf, t_s: float, E_T_T: FloatArray, C_T_T: FloatArray

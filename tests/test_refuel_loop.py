@@ -157,6 +157,7 @@ def _flying_loop(t_end_ms: int) -> tuple[RefuelLoop, np.ndarray, np.ndarray]:
     loop.process(_link(), _frame(1000))  # starts the EKF
     for t_ms in range(1000, t_end_ms + 1, 20):
         _feed(loop, t_ms, uav_p, tanker_p)
+    loop._drain(UAV)
     return loop, uav_p, tanker_p
 
 
@@ -194,3 +195,30 @@ def test_mv_attitude_pulls_the_fused_attitude() -> None:
     loop._mv_attitude_update(ekf, ekf.t_s, E_T_T, C_T_T)
     moved = ekf.x[7] - before[1]
     assert 0.8 * math.radians(0.5) < moved <= math.radians(0.5) + 1e-6
+
+
+def test_gps_bias_seen_by_mv_is_taken_out_of_the_gps_fixes() -> None:
+    loop, uav_p, tanker_p = _flying_loop(3000)
+    bias = np.array([0.2, -0.1, 0.3])
+    t = 3.0
+    for _ in range(300):  # 30 s of frames at 10 Hz: the 5 s low-pass has converged
+        p_mv = uav_p + [V * t, 0, 0]
+        assert loop._gps is not None
+        loop._gps = (t, p_mv + bias, np.array([V, 0.0, 0.0]))
+        loop._track_gps_bias(t, p_mv)
+    np.testing.assert_allclose(loop.gps_bias_e, bias, atol=1e-3)
+    # a fix carrying the bias is fused as if it had none
+    ekf = loop.ekf
+    assert ekf is not None
+    before = ekf.position_e.copy()
+    lpn = mavlink2.MAVLink_local_position_ned_message(
+        round(ekf.t_s * 1000), *(before + bias), V, 0.0, 0.0
+    )
+    loop._on_sample(_sample(lpn, UAV))
+    loop._drain(UAV)
+    assert ekf.counts["gps_accepted"] >= 1
+    np.testing.assert_allclose(ekf.position_e, before, atol=0.02)
+    # a stale fix (more than 0.5 s from the frame) leaves the estimate alone
+    loop._gps = (t - 1.0, np.zeros(3), np.zeros(3))
+    loop._track_gps_bias(t, uav_p)
+    np.testing.assert_allclose(loop.gps_bias_e, bias, atol=1e-3)
