@@ -228,6 +228,10 @@ def _fmt(v: FloatArray | None) -> str:
     return "None" if v is None else str(np.round(v, 3).tolist())
 
 
+#: Causes after which the estimate itself is not to be flown from.
+_UNTRUSTED = (Cause.ESTIMATE_LOSS, Cause.COVARIANCE)
+
+
 def _health(inp: PhaseInputs, p: PhaseParams, nis_since: float | None) -> list[tuple[Cause, str]]:
     """Breakaway causes other than the window and the docking timeout."""
     t = inp.time_s
@@ -372,7 +376,10 @@ def step_phase(
             else:
                 new = dataclasses.replace(new, dwell_since_s=None)
     elif target is None and phase is Phase.BREAKAWAY:
-        if state.entry_BR_p is None and entry_BR is not None:
+        # the breakaway path starts from an estimate that is trusted again, never from the
+        # stale or diverged one that caused it
+        trusted = not any(c in _UNTRUSTED for c, _ in health)
+        if state.entry_BR_p is None and entry_BR is not None and trusted:
             # the estimate came back: start the breakaway path from here
             new = dataclasses.replace(new, since_s=t, entry_BR_p=entry_BR)
             log.append(f"breakaway path starts at P_BR = {_fmt(entry_BR)} m")
@@ -394,7 +401,9 @@ def step_phase(
         new,
         phase=target,
         since_s=t,
-        entry_BR_p=entry_BR,
+        entry_BR_p=None
+        if target is Phase.BREAKAWAY and any(c in _UNTRUSTED for c in causes)
+        else entry_BR,
         dwell_since_s=t if target is Phase.CONTACT and inside else None,
         outside_since_s=None,
         causes=tuple(causes) if target is Phase.BREAKAWAY else state.causes,

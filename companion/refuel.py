@@ -277,6 +277,7 @@ class RefuelLoop:
         self._last_nis = math.nan
         self._estimate_t_s: float | None = None
         self._last_t_s: float | None = None
+        self._last_uav_t_s: float | None = None
         self._mode_sent_at = -math.inf
         self._rlog = RateLimitedLog(log)
 
@@ -328,6 +329,16 @@ class RefuelLoop:
             )  # fmt: skip
 
     def _uav_sample(self, s: TelemetrySample, t: float) -> None:
+        last = self._last_uav_t_s
+        gap_s = math.inf if last is None else t - last
+        if self.ekf is not None and gap_s > self.cfg.guidance.estimate_timeout_s:
+            # a telemetry gap (link loss): a filter coasted that long diverges on its first
+            # fixes; start again from the next GPS fix and attitude, as at start-up
+            log.warning("refuel: no UAV telemetry for %.2f s; restarting the EKF", gap_s)
+            self.ekf, self._estimate_t_s = None, None
+            self._attitude, self._velocity = None, None
+            self._ap_offset = None
+        self._last_uav_t_s = t if last is None else max(last, t)
         m, kind = s.msg, s.msg.get_type()
         ekf = self.ekf
         if kind == "HIGHRES_IMU":

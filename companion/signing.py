@@ -4,18 +4,30 @@ A key file holds exactly the 32-byte secret, either raw (32 bytes) or as 64 hexa
 characters (whitespace around them ignored). With signing on, outgoing packets are signed
 and incoming unsigned or badly signed packets are refused by pymavlink's parser (they
 come back as BAD_DATA "Invalid signature"; the link counts and drops them).
+
+Incoming signatures are checked by :func:`check_signature`, installed on the connection's
+parser in place of pymavlink's own: pymavlink (2.4.x) records a packet's timestamp as the
+stream's newest *before* it compares the signature, so one forged packet (any key) with a
+timestamp ahead of the genuine sender's makes the parser refuse every genuine packet of
+that (link id, system, component) stream as "old" from then on. Here the signature is
+checked first and only a genuine packet moves the stream's timestamp.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import os
 import stat
+import struct
 from pathlib import Path
 from typing import Any
 
 __all__ = [
     "KEY_BYTES",
+    "NEW_STREAM_SLACK",
     "SigningKeyError",
+    "check_signature",
     "enable_signing",
     "key_file_is_private",
     "load_signing_key",
@@ -23,6 +35,9 @@ __all__ = [
 
 #: Length of a MAVLink 2 signing secret, bytes.
 KEY_BYTES = 32
+#: A new stream's first timestamp may be this far behind ours (MAVLink 2 spec), 10 us.
+NEW_STREAM_SLACK = 6000 * 1000
+_SIGNATURE_BLOCK = 13  # link id (1), timestamp (6), signature (6)
 
 
 class SigningKeyError(ValueError):
@@ -80,3 +95,49 @@ def enable_signing(conn: Any, key: bytes, link_id: int = 0) -> None:
     if not 0 <= link_id <= 255:
         raise SigningKeyError(f"signing link_id must be 0..255; got {link_id}")
     conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None, link_id=link_id)
+    mav = conn.mav
+
+    def checker(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        return check_signature(mav.signing, msgbuf, src_system, src_component)
+
+    mav.check_signature = checker  # the parser calls self.check_signature(...)
+
+
+def check_signature(
+    signing: Any, msgbuf: bytes | bytearray, src_system: int, src_component: int
+) -> bool:
+    """True if the signed MAVLink 2 packet ``msgbuf`` is genuine and new; then (only then)
+    its timestamp becomes its stream's newest (and ours, if ahead).
+
+    Parameters
+    ----------
+    signing : pymavlink MAVLinkSigning
+        The parser's signing state (``secret_key``, ``timestamp``, ``stream_timestamps``).
+    msgbuf : bytes
+        The whole packet, signature block included.
+    src_system, src_component : int
+        From its header.
+
+    A packet is refused when its signature does not match the key, when its timestamp is
+    not after the newest one of its stream (a replay), or, for a stream not seen yet, when
+    its timestamp is more than a minute behind ours.
+    """
+    key = signing.secret_key
+    if key is None or len(msgbuf) < _SIGNATURE_BLOCK:
+        return False
+    digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
+    if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+        return False
+    link_id = msgbuf[-_SIGNATURE_BLOCK]
+    low, high = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+    timestamp = low + (high << 32)
+    stream = (link_id, src_system, src_component)
+    newest = signing.stream_timestamps.get(stream)
+    if newest is not None:
+        if timestamp <= newest:
+            return False
+    elif timestamp + NEW_STREAM_SLACK < signing.timestamp:
+        return False
+    signing.stream_timestamps[stream] = timestamp
+    signing.timestamp = max(signing.timestamp, timestamp)
+    return True
