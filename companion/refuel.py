@@ -160,7 +160,7 @@ class TankerTrack:
     """
 
     def __init__(
-        self, gain_position: float = 0.05, gain_velocity: float = 0.3, gain_attitude: float = 0.1
+        self, gain_position: float = 0.05, gain_velocity: float = 1.0, gain_attitude: float = 0.1
     ) -> None:
         for name, g in (("gain_position", gain_position), ("gain_velocity", gain_velocity),
                         ("gain_attitude", gain_attitude)):  # fmt: skip
