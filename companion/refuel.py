@@ -273,6 +273,7 @@ class RefuelLoop:
         self._gps: tuple[float, FloatArray, FloatArray] | None = None
         self._ap_offset: FloatArray | None = None
         self.gps_bias_e = np.zeros(3)  # slow GPS error seen by MV, m, E
+        self._gps_bias_n = 0
         self._velocity: FloatArray | None = None
         self._last_nis = math.nan
         self._estimate_t_s: float | None = None
@@ -616,7 +617,10 @@ class RefuelLoop:
         if abs(t_s - tg) > 0.5:
             return
         innovation = pg + vg * (t_s - tg) - p_mv
-        self.gps_bias_e = self.gps_bias_e + GPS_BIAS_GAIN * (innovation - self.gps_bias_e)
+        # a running mean over the first 1 / gain frames, so the start is not a slow ramp
+        self._gps_bias_n += 1
+        gain = max(GPS_BIAS_GAIN, 1.0 / self._gps_bias_n)
+        self.gps_bias_e = self.gps_bias_e + gain * (innovation - self.gps_bias_e)
 
     def _mv_attitude_update(
         self, ekf: RefuelEkf, t_s: float, E_T_T: FloatArray, C_T_T: FloatArray
