@@ -61,6 +61,7 @@ from scipy.stats import chi2
 from companion.telemetry import RateLimitedLog
 from vision.geometry import (
     FloatArray,
+    euler_from_rotation,
     invert_transform,
     rotation_from_euler,
     transform_points,
@@ -83,6 +84,7 @@ __all__ = [
     "discrete_step",
     "measurement_model",
     "mv_covariance_e",
+    "mv_pose_covariance_e",
     "mv_position_e",
     "predict",
     "process_jacobians",
@@ -343,6 +345,53 @@ def mv_covariance_e(
     """
     R_e_c = np.asarray(E_T_T)[:3, :3] @ np.asarray(C_T_T)[:3, :3].T
     cov = (R_e_c * np.square(np.asarray(sigma_c, dtype=np.float64))) @ R_e_c.T
+    if n_matched < MV_MIN_CORNERS:
+        cov = cov * MV_FEW_CORNERS_FACTOR
+    return np.asarray(0.5 * (cov + cov.T), dtype=np.float64)
+
+
+def mv_pose_covariance_e(
+    E_T_T: ArrayLike,
+    C_T_T: ArrayLike,
+    C_T_U: ArrayLike,
+    pose_covariance: ArrayLike,
+    residual_px: float,
+    n_matched: int,
+    min_sigma_px: float = 0.5,
+) -> FloatArray | None:
+    """Covariance (3, 3), m^2, E of :func:`mv_position_e` from the pose estimator's own.
+
+    ``pose_covariance`` is the (6, 6) covariance of ``[x, y, z, psi, theta, phi]`` of
+    ``C_T_T`` that LHM and GLSDC return (their normal matrix scaled by the residual
+    variance, :class:`vision.pose_result.PoseResult`); it is rescaled so the pixel sigma is
+    at least ``min_sigma_px`` (the residual of a dozen well-placed corners can be a tenth of
+    a pixel, which says more about the fit than about the corners' bias), then carried
+    through ``mv_position_e`` with its Jacobian (central differences). It reflects what the
+    Table 11 figures cannot: the geometry of the corners actually matched, so a few far
+    corners weigh little and a dozen near ones a lot. Times 1000 with fewer than 6 matched
+    corners (2.12.2.2). None when the pose covariance is not finite.
+    """
+    S = np.asarray(pose_covariance, dtype=np.float64)
+    if S.shape != (6, 6) or not np.all(np.isfinite(S)) or not math.isfinite(residual_px):
+        return None
+    if residual_px < min_sigma_px:
+        S = S * (min_sigma_px / max(residual_px, 1e-9)) ** 2
+    T = np.asarray(C_T_T, dtype=np.float64)
+    psi, theta, phi = euler_from_rotation(T[:3, :3])
+    X0 = np.array([*T[:3, 3], psi, theta, phi])
+    steps = np.array([1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])
+    J = np.zeros((3, 6))
+    for k in range(6):
+        cols = []
+        for sign in (1.0, -1.0):
+            X = X0.copy()
+            X[k] += sign * steps[k]
+            Tk = np.eye(4)
+            Tk[:3, :3] = rotation_from_euler(X[3], X[4], X[5])
+            Tk[:3, 3] = X[:3]
+            cols.append(mv_position_e(E_T_T, Tk, C_T_U))
+        J[:, k] = (cols[0] - cols[1]) / (2.0 * steps[k])
+    cov = J @ S @ J.T
     if n_matched < MV_MIN_CORNERS:
         cov = cov * MV_FEW_CORNERS_FACTOR
     return np.asarray(0.5 * (cov + cov.T), dtype=np.float64)

@@ -57,6 +57,7 @@ from companion.ekf import (
     UpdateOutcome,
     measurement_model,
     mv_covariance_e,
+    mv_pose_covariance_e,
     mv_position_e,
 )
 from companion.envelope import SafetyEnvelope
@@ -82,6 +83,7 @@ from vision.geometry import (
     invert_transform,
     rotation_from_euler,
 )
+from vision.pose_result import PoseResult
 
 __all__ = ["TANKER_SYSID", "RefuelError", "RefuelLoop", "TankerTrack", "air_data"]
 
@@ -91,6 +93,8 @@ TANKER_SYSID = 2
 #: Range (camera to tanker) at which the Table 11 MV sigmas are used as they are, m; they
 #: scale with the square of the range (a pinhole's depth error does) on both sides of it.
 MV_REF_RANGE_M = 50.0
+#: MV covariance from the pose estimator (True) or from Table 11 grown with range.
+MV_COVARIANCE_FROM_ESTIMATOR = True
 #: Attitude sigma of the MV-implied UAV attitude (datalink tanker attitude sigma 0.1 deg,
 #: smoothed, plus the MV rotation), rad.
 MV_ATTITUDE_SIGMA_RAD = math.radians(0.1)
@@ -274,6 +278,7 @@ class RefuelLoop:
         self._ap_offset: FloatArray | None = None
         self.gps_bias_e = np.zeros(3)  # slow GPS error seen by MV, m, E
         self._gps_bias_n = 0
+        self._mv_sigma = np.full(3, np.nan)  # the last MV update's sigmas, m, E
         self._velocity: FloatArray | None = None
         self._last_nis = math.nan
         self._estimate_t_s: float | None = None
@@ -459,7 +464,9 @@ class RefuelLoop:
         if res.valid and res.pose is not None:
             C_T_T = res.pose.C_T_T
             p_mv = mv_position_e(tanker_f.E_T_B, C_T_T, self.C_T_U)
-            mv_out = self._mv_update(ekf, t_frame, tanker_f.E_T_B, C_T_T, p_mv, res.n_matched)
+            mv_out = self._mv_update(
+                ekf, t_frame, tanker_f.E_T_B, C_T_T, p_mv, res.n_matched, res.pose
+            )
             if mv_out is not None:
                 self._note(mv_out, t_frame)
                 if mv_out.accepted and res.n_matched >= MV_FEW_CORNERS:
@@ -531,7 +538,9 @@ class RefuelLoop:
                 "x": ekf.x,
                 "P_diag": np.diag(P),
                 "P_pos": P[9:12, 9:12],
-                "mv": None if mv_out is None else {"accepted": mv_out.accepted, "nis": mv_out.nis},
+                "mv": None
+                if mv_out is None
+                else {"accepted": mv_out.accepted, "nis": mv_out.nis, "sigma_e": self._mv_sigma},
                 "p_gps_e": p_gps,
                 "p_mv_e": p_mv,
                 "p_tanker_e": tanker_f.position_e,
@@ -573,14 +582,27 @@ class RefuelLoop:
         C_T_T: FloatArray,
         p_mv: FloatArray,
         n_matched: int,
+        pose: PoseResult | None = None,
     ) -> UpdateOutcome | None:
-        """The MV update with the Table 11 sigmas grown with range (x1000 below 6 matched
-        corners, :func:`companion.ekf.mv_covariance_e`); a pose outside the chi-square gate
-        of the prediction is dropped here (None) rather than forced in by the EKF's
-        recovery rule, which is meant for a drifted filter, not for a wrong match."""
+        """The MV update; a pose outside the chi-square gate of the prediction is dropped
+        here (None) rather than forced in by the EKF's recovery rule, which is meant for a
+        drifted filter, not for a wrong match.
+
+        Its covariance (x1000 below 6 matched corners) is the larger, per axis of E, of the
+        Table 11 sigmas grown with range (:func:`companion.ekf.mv_covariance_e`) and, with
+        ``[refuel] mv_covariance = "estimator"``, the pose estimator's own carried to the
+        UAV position (:func:`companion.ekf.mv_pose_covariance_e`), which knows the corners
+        matched in this frame."""
         rng = float(np.linalg.norm(C_T_T[:3, 3]))
         scale = (rng / MV_REF_RANGE_M) ** 2
         R = mv_covariance_e(E_T_T, C_T_T, n_matched, TABLE11_MV_SIGMA_C * scale)
+        if pose is not None and MV_COVARIANCE_FROM_ESTIMATOR:
+            R_pose = mv_pose_covariance_e(
+                E_T_T, C_T_T, self.C_T_U, pose.covariance, pose.residual, n_matched
+            )
+            if R_pose is not None:
+                R = R_pose
+        self._mv_sigma = np.sqrt(np.diag(R))
         ekf.predict_to(t_s)
         # against the position at the frame's time: the filter may be ahead of it (a frame
         # that arrived late), and at 205 m/s every 10 ms is 2 m along track

@@ -303,3 +303,43 @@ def test_noise_config_is_checked() -> None:
         EkfNoise(gate_probability=1.5)
     with pytest.raises(EkfInputError, match="x0"):
         RefuelEkf(np.full(12, np.nan), np.eye(12), 0.0)
+
+
+def test_mv_pose_covariance_carries_the_estimators_covariance_to_the_uav_position() -> None:
+    from companion.ekf import mv_pose_covariance_e, mv_position_e
+    from vision.camera import camera_mount
+    from vision.geometry import rotation_from_euler
+
+    rng = np.random.default_rng(3)
+    E_T_T = np.eye(4)
+    E_T_T[:3, :3] = rotation_from_euler(0.3, 0.04, 0.01)
+    E_T_T[:3, 3] = [100.0, 20.0, -6000.0]
+    C_T_U = camera_mount([5.0, 0.0, -0.5], 0.0, np.radians(25), 0.0)
+    X0 = np.array([30.0, 0.5, 4.0, 0.02, -0.4, 0.01])  # t_c, psi, theta, phi of C_T_T
+
+    def pose(X: np.ndarray) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = rotation_from_euler(*X[3:])
+        T[:3, 3] = X[:3]
+        return T
+
+    B = rng.normal(size=(6, 6))
+    d = np.sqrt([1e-4, 1e-4, 4e-4, 1e-7, 1e-7, 1e-7])  # m, rad: a correlated pose error
+    S = (B @ B.T / 6.0 + np.eye(6)) * np.outer(d, d)
+    cov = mv_pose_covariance_e(E_T_T, pose(X0), C_T_U, S, residual_px=1.0, n_matched=12)
+    assert cov is not None
+    # Monte Carlo through the same position function
+    samples = rng.multivariate_normal(X0, S, size=4000)
+    pts = np.array([mv_position_e(E_T_T, pose(x), C_T_U) for x in samples])
+    mc = np.cov(pts.T)
+    scale = np.sqrt(np.outer(np.diag(mc), np.diag(mc)))
+    assert np.abs(cov - mc).max() < 0.08 * scale.max()  # 4000 samples: a few % off
+    # a residual below the floor scales it up to the floor; few corners multiply by 1000
+    low = mv_pose_covariance_e(E_T_T, pose(X0), C_T_U, S, residual_px=0.1, n_matched=12)
+    assert low is not None
+    np.testing.assert_allclose(low, cov * (0.5 / 0.1) ** 2, rtol=1e-6)
+    few = mv_pose_covariance_e(E_T_T, pose(X0), C_T_U, S, residual_px=1.0, n_matched=5)
+    assert few is not None
+    np.testing.assert_allclose(few, cov * 1000.0, rtol=1e-9)
+    # a NaN covariance gives None (the caller falls back to Table 11)
+    assert mv_pose_covariance_e(E_T_T, pose(X0), C_T_U, np.full((6, 6), np.nan), 1.0, 12) is None
