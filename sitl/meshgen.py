@@ -74,7 +74,18 @@ def kc135() -> Mesh:
 def boom(length_m: float = 12.0) -> Mesh:
     """The boom along its own x axis (pivot at the origin, tip at ``-length_m``): a tube
     with the ruddevator vee near the tip. Posed by the renderer from the boom state."""
-    tube = cylinder_x(0.0, -length_m, 0.25, 0.18, BOOM, segments=10)
+    # in 1 m sections: the renderer drops a polygon with a vertex behind its near plane,
+    # and at contact the boom tip is next to the receiver's camera; one long section would
+    # vanish whole
+    n = max(1, math.ceil(length_m))
+    xs = np.linspace(0.0, -length_m, n + 1)
+    radius = np.interp(-xs, [0.0, length_m], [0.25, 0.18])
+    tube = Mesh.merge(
+        *(
+            cylinder_x(xs[k], xs[k + 1], radius[k], radius[k + 1], BOOM, segments=10)
+            for k in range(n)
+        )
+    )
     fins = [
         plate(
             [
