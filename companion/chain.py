@@ -4,7 +4,12 @@ For each camera frame (BGR, stamped in autopilot time) and a predicted ``C_T_T``
 previous estimate or the EKF prediction):
 
 1. corners: :func:`vision.corners.detect_corners` (Harris eq 7 or Noble eq 8) with the
-   thesis 2.5.1 area and hue descriptors;
+   thesis 2.5.1 area and hue descriptors, in a region of interest: the bounding box of the
+   model projected with each starting pose the frame will be matched from (the
+   prediction, and the last estimate when it is recent) grown by ``roi_margin_fraction``
+   of the image size on each side (wider than the matchers' gates, so no corner a matcher
+   could take is lost); the whole frame when no model point is in view or when the
+   previous frame gave no estimate (a lost track is searched for everywhere);
 2. the tanker feature model ``T_P(j)`` projected with the predicted pose
    (:func:`vision.feature_model.project_features`, eq 58), points out of view set to NaN;
 3. matching: MNP (:func:`vision.matching.mutual_nearest_point`, 2.5.1) or MCD
@@ -87,6 +92,16 @@ class ChainOptions:
         Extra passes: the model is projected again with the new pose, matched again and the
         pose re-estimated from there, until the correspondences stop changing. A wrong
         match made under a poor prediction is undone once the pose is better.
+    min_distance_px : int
+        Corner non-maximum suppression radius (Chebyshev, pixels): one corner per marker
+        at mid range, where the rim corners of a marker lie a few pixels from its centre.
+    previous_max_age_s : float, s
+        The last estimate, if at most this old, is tried as a second starting point.
+    roi_margin_fraction : float or None
+        Margin of the corner region of interest around the predicted projection, as a
+        fraction of the image width (columns) and height (rows), in (0, 1]; it must exceed
+        ``gate_fraction`` (MNP) and ``mcd_T_P_fraction`` (MCD) so that every corner a
+        matcher could take from the prediction is inside. None: the whole frame.
     """
 
     corner_method: CornerMethod = "harris"
@@ -99,6 +114,9 @@ class ChainOptions:
     max_residual_px: float = 5.0
     rematch: int = 2
     outlier_px: float = 3.0
+    min_distance_px: int = 6
+    previous_max_age_s: float = 0.5
+    roi_margin_fraction: float | None = 0.1
 
     def __post_init__(self) -> None:
         if self.corner_method not in ("harris", "noble"):
@@ -111,9 +129,27 @@ class ChainOptions:
             v = getattr(self, name)
             if not 0.0 < v <= 1.0:
                 raise ChainError(f"{name} must be in (0, 1]; got {v!r}")
+        if not (isinstance(self.min_distance_px, int) and self.min_distance_px >= 1):
+            raise ChainError(f"min_distance_px must be an int >= 1; got {self.min_distance_px!r}")
+        m = self.roi_margin_fraction
+        if m is not None and not (
+            0.0 < m <= 1.0 and m > self.gate_fraction and m > self.mcd_T_P_fraction
+        ):
+            raise ChainError(
+                f"roi_margin_fraction must be None or in (0, 1] and above gate_fraction "
+                f"({self.gate_fraction}) and mcd_T_P_fraction ({self.mcd_T_P_fraction}); "
+                f"got {m!r}"
+            )
         if not (isinstance(self.rematch, int) and 0 <= self.rematch <= 10):
             raise ChainError(f"rematch must be an int in 0..10; got {self.rematch!r}")
-        for name in ("gate_area", "gate_hue", "mcd_T_R_px", "max_residual_px", "outlier_px"):
+        for name in (
+            "gate_area",
+            "gate_hue",
+            "mcd_T_R_px",
+            "max_residual_px",
+            "outlier_px",
+            "previous_max_age_s",
+        ):
             v = getattr(self, name)
             if not v > 0.0:  # NaN fails too
                 raise ChainError(f"{name} must be > 0; got {v!r}")
@@ -141,6 +177,8 @@ class ChainResult:
     corners_px : ndarray, shape (n_corners, 2), pixels (col, row)
     timings_ms : dict
         ``corners``, ``project``, ``match``, ``pose`` and ``total``, milliseconds.
+    roi : (col0, row0, col1, row1) or None, pixels
+        The corner region of interest used (half-open bounds), None for the whole frame.
     """
 
     t_s: float
@@ -152,6 +190,12 @@ class ChainResult:
     index: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
     corners_px: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     timings_ms: dict[str, float] = field(default_factory=dict)
+    roi: tuple[int, int, int, int] | None = None
+
+
+def _score(outcome: tuple[MatchResult, PoseResult]) -> tuple[int, float]:
+    """Ordering of two estimates of one frame: more matches, then smaller residual."""
+    return outcome[0].n_matched, -outcome[1].residual
 
 
 def _prediction(C_T_T: Any) -> tuple[FloatArray, FloatArray] | None:
@@ -200,6 +244,9 @@ class RefuelChain:
         self.options = options or ChainOptions()
         self.min_points = LHM_MIN_POINTS if pose == "lhm" else GLSDC_MIN_POINTS
         self.previous: PoseResult | None = None
+        self._previous_t: float | None = None
+        self._tracking = True  # the last frame gave an estimate (else: whole-frame corners)
+        self._projections: dict[bytes, tuple[FloatArray, NDArray[np.bool_]]] = {}
         self._model_rows = np.column_stack([model.area, model.hue])
         self._rlog = RateLimitedLog(log)
 
@@ -240,6 +287,7 @@ class RefuelChain:
         timings: dict[str, float],
         **counts: Any,
     ) -> ChainResult:
+        self._tracking = False
         self._rlog.warning(
             kind,
             "refuel chain: frame at t=%.3f s not used: %s; keeping the previous estimate",
@@ -254,6 +302,53 @@ class RefuelChain:
             return lhm_pose(self.model.points_t, pixels, self.camera, prior)
         return glsdc_pose(self.model.points_t, pixels, self.camera, prior)
 
+    def _project(
+        self, pose: tuple[FloatArray, FloatArray], timings: dict[str, float]
+    ) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """Model pixels (n_model, 2) and in-view flags with ``pose`` = ``(R_c_t, t_c)``
+        (read-only; each pose is projected once per frame: the region of interest's
+        projections are the first matching passes')."""
+        key = pose[0].tobytes() + pose[1].tobytes()
+        hit = self._projections.get(key)
+        if hit is not None:
+            return hit
+        t = time.perf_counter()
+        C_T_T = np.eye(4)
+        C_T_T[:3, :3], C_T_T[:3, 3] = pose
+        mdl = self.model
+        px, visible = project_features(
+            mdl.points_t, C_T_T, self.camera, 0.0, mdl.normals_t, mdl.view_cos
+        )
+        timings["project"] += (time.perf_counter() - t) * 1e3
+        self._projections[key] = (px, visible)
+        return px, visible
+
+    def _roi(
+        self, poses: list[tuple[FloatArray, FloatArray]], timings: dict[str, float]
+    ) -> tuple[int, int, int, int] | None:
+        """Corner region of interest around the model projected with each of ``poses``
+        (see :class:`ChainOptions`), None for the whole frame."""
+        frac = self.options.roi_margin_fraction
+        if frac is None or not self._tracking:
+            return None
+        seen = []
+        for pose in poses:
+            px, visible = self._project(pose, timings)
+            seen.append(px[visible])
+        pts = np.concatenate(seen)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts) == 0:
+            return None
+        w, h = self.camera.width, self.camera.height
+        margin = frac * np.array([w, h], dtype=np.float64)
+        lo = np.floor(pts.min(axis=0) - margin)
+        hi = np.ceil(pts.max(axis=0) + margin) + 1.0
+        c0, r0 = int(max(lo[0], 0.0)), int(max(lo[1], 0.0))
+        c1, r1 = int(min(hi[0], w)), int(min(hi[1], h))
+        if c0 >= c1 or r0 >= r1 or (c0, r0, c1, r1) == (0, 0, w, h):
+            return None
+        return c0, r0, c1, r1
+
     def _solve(
         self,
         detected: FloatArray,
@@ -261,13 +356,9 @@ class RefuelChain:
         timings: dict[str, float],
     ) -> tuple[MatchResult, PoseResult] | str:
         """Project with ``prior``, match, estimate; the pose, or why not (a message)."""
-        t = time.perf_counter()
-        C_T_T = np.eye(4)
-        C_T_T[:3, :3], C_T_T[:3, 3] = prior
-        px, visible = project_features(self.model.points_t, C_T_T, self.camera)
+        px, visible = self._project(prior, timings)
         projected = np.column_stack([px, self._model_rows])
         projected[~visible] = np.nan
-        timings["project"] += (time.perf_counter() - t) * 1e3
 
         t = time.perf_counter()
         try:
@@ -319,6 +410,7 @@ class RefuelChain:
         the predicted ``C_T_T`` (4, 4); never raises for bad data (see the module doc)."""
         t0 = time.perf_counter()
         timings = dict.fromkeys(_STAGES, 0.0)
+        self._projections.clear()
         prior = _prediction(C_T_T_pred)
         if prior is None:
             return self._flag(
@@ -339,46 +431,80 @@ class RefuelChain:
             why += f"{self.camera.width}x{self.camera.height}"
             return self._flag(t_s, "frame", why, prior, t0, timings)
 
+        starts = [prior]
+        last, last_t = self.previous, self._previous_t
+        if last is not None and last_t is not None:
+            if 0.0 <= t_s - last_t <= self.options.previous_max_age_s:  # tried below as well
+                starts.append((last.R_c_t, last.t_c))
+        roi = self._roi(starts, timings)
         t = time.perf_counter()
         try:
             c = detect_corners(
-                img, method=self.options.corner_method, max_corners=self.options.max_corners
+                img,
+                method=self.options.corner_method,
+                max_corners=self.options.max_corners,
+                min_distance=self.options.min_distance_px,
+                roi=roi,
             )
         except (ValueError, cv2.error) as exc:
             return self._flag(t_s, "frame", f"corner detection failed: {exc}", prior, t0, timings)
         timings["corners"] = (time.perf_counter() - t) * 1e3
-        counts: dict[str, Any] = {"n_corners": len(c), "corners_px": c.points}
+        counts: dict[str, Any] = {"n_corners": len(c), "corners_px": c.points, "roi": roi}
         if len(c) == 0:
             return self._flag(
                 t_s, "corners", "no corners in the frame", prior, t0, timings, **counts
             )
 
         detected = np.column_stack([c.points, c.area, c.hue])
-        index = None
-        pose: PoseResult | None = None
-        start = prior
+        outcome = self._track(detected, prior, timings)
+        # Second hypothesis: the last estimate, when recent. Up close a prediction off by a
+        # marker's radius converges on the marker's rim corners instead of its centre (a
+        # consistent but wrong pose); of the two, the one explaining more corners, then
+        # with the smaller residual, is kept.
+        last, last_t = self.previous, self._previous_t
+        if (
+            last is not None
+            and last_t is not None
+            and 0.0 <= t_s - last_t <= self.options.previous_max_age_s
+        ):
+            other = self._track(detected, (last.R_c_t, last.t_c), timings)
+            if not isinstance(other, str) and (
+                isinstance(outcome, str) or _score(other) > _score(outcome)
+            ):
+                outcome = other
+        if isinstance(outcome, str):
+            return self._flag(
+                t_s,
+                "matches" if "few" in outcome else "pose",
+                outcome,
+                prior,
+                t0,
+                timings,
+                **counts,
+            )
+        m, pose = outcome
+        counts.update(n_matched=m.n_matched, index=m.index)
+        self.previous, self._previous_t = pose, t_s
+        self._tracking = True
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return ChainResult(t_s, True, "", pose, timings_ms=timings, **counts)
+
+    def _track(
+        self,
+        detected: FloatArray,
+        start: tuple[FloatArray, FloatArray],
+        timings: dict[str, float],
+    ) -> tuple[MatchResult, PoseResult] | str:
+        """Match and estimate from ``start``, then re-project and re-match with each new
+        pose (``rematch`` passes) until the correspondences settle; or why not."""
+        best: tuple[MatchResult, PoseResult] | None = None
         for _ in range(1 + self.options.rematch):
             outcome = self._solve(detected, start, timings)
             if isinstance(outcome, str):  # this pass failed
-                if pose is not None:
-                    break  # keep the previous pass's pose
-                return self._flag(
-                    t_s,
-                    "matches" if "few" in outcome else "pose",
-                    outcome,
-                    prior,
-                    t0,
-                    timings,
-                    **counts,
-                )
-            m, pose = outcome
-            counts.update(n_matched=m.n_matched, index=m.index)
-            if index is not None and np.array_equal(index, m.index):
-                break  # the correspondences are settled
-            index = m.index
-            start = (pose.R_c_t, pose.t_c)
-        if pose is None:  # pragma: no cover (the loop runs at least once)
-            return self._flag(t_s, "pose", "no pass ran", prior, t0, timings, **counts)
-        self.previous = pose
-        timings["total"] = (time.perf_counter() - t0) * 1e3
-        return ChainResult(t_s, True, "", pose, timings_ms=timings, **counts)
+                return outcome if best is None else best  # keep the previous pass's pose
+            if best is not None and np.array_equal(best[0].index, outcome[0].index):
+                return outcome  # the correspondences are settled
+            best = outcome
+            start = (outcome[1].R_c_t, outcome[1].t_c)
+        assert best is not None  # the loop runs at least once
+        return best

@@ -24,6 +24,7 @@ drops by reason (``decode``, ``format``, ``stale`` = evicted unread by a newer f
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import queue
 import threading
@@ -75,13 +76,20 @@ class Frame:
     index : int
         Frame index (the sender's ``image_index`` for ``mavlink:``, else a 0-based count).
     rx_ns : int, ns
-        Local monotonic time when the frame was received.
+        Local monotonic time when the frame was received (for ``mavlink:``: when its last
+        chunk was read from the socket).
+    dequeued_ns, decoded_ns : int or None, ns
+        Local monotonic times when the frame left the source's queue and when its image
+        was decoded (None where the source has no such stage); the service puts them in
+        the frame record's ``timings_ms`` (:meth:`companion.service.Service.process_frame`).
     """
 
     image: NDArray[np.uint8]
     stamp_ns: int | None
     index: int
     rx_ns: int
+    dequeued_ns: int | None = None
+    decoded_ns: int | None = None
 
 
 def as_bgr(image: NDArray[Any]) -> NDArray[np.uint8] | None:
@@ -153,9 +161,11 @@ class _NewestQueue:
 class MavlinkFrameSource(FrameSource):
     """Frames from MAVLink image transmission on ``link`` (from the autopilot's system).
 
-    The link's reader thread reassembles JPEGs (:class:`companion.image_rx.ImageAssembler`);
-    :meth:`read` decodes them on the caller's thread. A frame that fails to decode, or
-    whose size differs from its handshake, is dropped with a log line.
+    The link's reader thread reassembles JPEGs (:class:`companion.image_rx.ImageAssembler`)
+    and decodes each one as soon as its last chunk is in (``cv2.imdecode`` releases the
+    GIL, so the main thread runs meanwhile), so that :meth:`read` hands over a ready
+    frame. A frame that fails to decode, or whose size differs from its handshake, is
+    dropped with a log line.
     """
 
     TYPES = ("CAMERA_IMAGE_CAPTURED", "DATA_TRANSMISSION_HANDSHAKE", "ENCAPSULATED_DATA")
@@ -173,18 +183,16 @@ class MavlinkFrameSource(FrameSource):
             return
         img = self.assembler.feed(sample.msg, sample.rx_ns)
         if img is not None:
-            self._q.put(img)
+            frame = self._decode(img)
+            if frame is not None:
+                self._q.put(frame)
 
     def read(self, timeout_s: float) -> Frame | None:
         """The next decoded frame (see :class:`FrameSource`)."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            img: ReceivedImage | None = self._q.get(deadline - time.monotonic())
-            if img is None:
-                return None
-            frame = self._decode(img)
-            if frame is not None:
-                return frame
+        frame: Frame | None = self._q.get(timeout_s)
+        if frame is None:
+            return None
+        return dataclasses.replace(frame, dequeued_ns=time.monotonic_ns())
 
     def _decode(self, img: ReceivedImage) -> Frame | None:
         raw = cv2.imdecode(np.frombuffer(img.jpeg, np.uint8), cv2.IMREAD_COLOR)
@@ -205,7 +213,8 @@ class MavlinkFrameSource(FrameSource):
         else:
             stamp = self.link.timebase.now_ns(img.rx_ns)  # no announcement: estimated
         index = img.image_index if img.image_index is not None else self.assembler.completed - 1
-        return Frame(raw.astype(np.uint8, copy=False), stamp, index, img.rx_ns)
+        image = raw.astype(np.uint8, copy=False)
+        return Frame(image, stamp, index, img.rx_ns, decoded_ns=time.monotonic_ns())
 
     def close(self) -> None:
         """Stop taking messages (the link stays open: it is not ours)."""

@@ -19,9 +19,17 @@ What it does (``DESIGN.md``, MAVLink contract):
 * a watchdog: no packet from the autopilot for ``watchdog_s`` -> close and reopen the
   connection (counted, logged, repeated every ``watchdog_s`` while silent); heartbeat
   losses (no HEARTBEAT for ``heartbeat_timeout_s``) counted and logged;
-* one reader thread (which also runs the timers) and one writer thread fed by a bounded
-  queue; a lock makes sure the pymavlink object (not thread-safe) is used by one thread at
-  a time;
+* one reader thread (which also runs the timers): it reads one datagram (or, on a
+  stream, one message) at a time, stamps it with the local clock when it is read, and
+  hands its messages to the cache and the listeners before reading the next, so that a
+  message is never held back behind the rest of a burst;
+* :meth:`Link.send` writes on the caller's thread at once (a setpoint is not queued behind
+  anything); only when the connection is busy for longer than ``_SEND_WAIT_S`` (a
+  reconnect), not open yet, or earlier messages are still waiting does it go to the
+  bounded queue of the writer thread (so the order of sends is kept). Every write is
+  stamped (:meth:`Link.tx_ns`, :meth:`Link.wait_sent`). One lock makes sure the pymavlink
+  object (not thread-safe) is used by one thread at a time; the reader holds it for one
+  datagram at a time only;
 * listens only to the autopilot's system and the ``allow_sysids`` (the tanker, a GCS):
   everything else is dropped with a rate-limited log line;
 * optional MAVLink 2 signing (:mod:`companion.signing`): unsigned packets refused;
@@ -67,6 +75,7 @@ _DRAIN_MAX = 2000  # messages parsed per wake-up at most (then the timers run)
 _PARSE_ERRORS = (mavlink2.MAVError, struct.error, ValueError, IndexError, TypeError, KeyError)
 _REOPEN_NS = 1_000_000_000  # a connection that failed to open is retried this often, ns
 _UDP_RCVBUF = 1 << 20  # bytes: a 640x480 JPEG frame arrives as one burst of ~300 packets
+_SEND_WAIT_S = 0.002  # a send waits this long for the connection, then goes to the writer
 
 
 def _reset_parser(mav: Any) -> None:
@@ -158,6 +167,12 @@ class Link:
         self._stats = LinkStats()
         self._stats_lock = threading.Lock()
         self._cache: dict[tuple[int, str], TelemetrySample] = {}
+        self._tx_ns: dict[str, int] = {}  # by message type: when the last one was written
+        self._tx_done: dict[str, int] = {}  # ... how many were written or dropped
+        self._tx_submitted: dict[str, int] = {}  # ... how many send() was given
+        self._tx_last_ok: dict[str, bool] = {}  # ... whether the last one was written
+        self._tx_queued = 0  # messages given to the writer thread and not yet written
+        self._tx_cond = threading.Condition()
         self._listeners: dict[str, list[Listener]] = {}
         self._rlog = RateLimitedLog(log)
         self._health = mavlink2.MAV_STATE_BOOT
@@ -231,6 +246,29 @@ class Link:
         """The autopilot's boot time at this instant, ns (None before any was seen)."""
         return self.timebase.now_ns(self._clock())
 
+    def tx_ns(self, msg_type: str) -> int | None:
+        """Local monotonic time (ns) the last ``msg_type`` message was written to the
+        connection, None if none was."""
+        return self._tx_ns.get(msg_type)
+
+    def tx_submitted(self, msg_type: str) -> int:
+        """How many ``msg_type`` messages :meth:`send` has been given."""
+        return self._tx_submitted.get(msg_type, 0)
+
+    def wait_sent(self, msg_type: str, n: int, timeout_s: float) -> int | None:
+        """Wait up to ``timeout_s`` until the ``n``-th ``msg_type`` message given to
+        :meth:`send` has been written (or dropped); the local monotonic time (ns) of the
+        last write of that type, or None if it timed out or the message was dropped."""
+        deadline = time.monotonic() + timeout_s
+        with self._tx_cond:
+            while self._tx_done.get(msg_type, 0) < n:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._tx_cond.wait(left)
+            written = self._tx_ns.get(msg_type)
+            return written if self._tx_last_ok.get(msg_type, False) else None
+
     def set_health(self, system_status: int) -> None:
         """Report our health (a MAV_STATE value) for the next heartbeats."""
         if isinstance(system_status, bool) or not 0 <= int(system_status) <= 8:
@@ -276,16 +314,57 @@ class Link:
                 self._listeners.setdefault(t, []).append(callback)
 
     def send(self, msg: Any) -> bool:
-        """Queue ``msg`` for the writer; False (counted) if the queue is full."""
+        """Send ``msg``: written now on the caller's thread (see the module docstring), else
+        queued for the writer; False (counted) if the queue is full."""
+        kind = msg.get_type()
+        with self._tx_cond:
+            self._tx_submitted[kind] = self._tx_submitted.get(kind, 0) + 1
+        direct = self._conn is not None and self._tx_queued == 0
+        if direct and self._io_lock.acquire(timeout=_SEND_WAIT_S):
+            try:
+                if self._conn is not None and self._tx_queued == 0:  # none queued before it
+                    self._write(msg, kind)
+                    return True
+            finally:
+                self._io_lock.release()
+        with self._tx_cond:
+            self._tx_queued += 1
         try:
             self._txq.put_nowait(msg)
             return True
         except queue.Full:
+            with self._tx_cond:
+                self._tx_queued -= 1
             self._inc("tx_dropped")
+            self._sent(kind, None)
             self._rlog.warning(
-                "txq", "link: send queue full (%d); %s dropped", self.cfg.queue_size, msg.get_type()
+                "txq", "link: send queue full (%d); %s dropped", self.cfg.queue_size, kind
             )
             return False
+
+    def _write(self, msg: Any, kind: str) -> None:
+        """Write ``msg`` to the connection (the caller holds the I/O lock)."""
+        if self._conn is None:
+            self._inc("tx_dropped")
+            self._sent(kind, None)
+            return
+        try:
+            self._conn.mav.send(msg)
+        except (OSError, struct.error, TypeError, ValueError) as exc:
+            self._inc("tx_errors")
+            self._sent(kind, None)
+            self._rlog.warning("tx", "link: sending %s failed (%s); dropped", kind, exc)
+            return
+        self._sent(kind, self._clock())
+        self._inc("tx_messages")
+
+    def _sent(self, kind: str, ns: int | None) -> None:
+        with self._tx_cond:
+            self._tx_done[kind] = self._tx_done.get(kind, 0) + 1
+            self._tx_last_ok[kind] = ns is not None
+            if ns is not None:
+                self._tx_ns[kind] = ns
+            self._tx_cond.notify_all()
 
     # -- connection -----------------------------------------------------------------------
     def _open(self) -> None:
@@ -318,23 +397,14 @@ class Link:
             except queue.Empty:
                 continue
             with self._io_lock:
-                if self._conn is None:
-                    self._inc("tx_dropped")
-                    continue
-                try:
-                    self._conn.mav.send(msg)
-                    self._inc("tx_messages")
-                except (OSError, struct.error, TypeError, ValueError) as exc:
-                    self._inc("tx_errors")
-                    self._rlog.warning(
-                        "tx", "link: sending %s failed (%s); dropped", msg.get_type(), exc
-                    )
+                self._write(msg, msg.get_type())
+                with self._tx_cond:
+                    self._tx_queued -= 1
 
     # -- reader thread --------------------------------------------------------------------
     def _reader(self) -> None:
         while not self._stop.is_set():
             conn = self._conn
-            msgs: list[Any] = []
             if conn is None:
                 time.sleep(_POLL_S)
                 if self._clock() - self._last_open_ns > _REOPEN_NS:
@@ -342,58 +412,81 @@ class Link:
             else:
                 try:
                     if conn.select(_POLL_S):
-                        with self._io_lock:
-                            if self._conn is conn:
-                                if _stream_closed(conn, self.url):
-                                    raise ConnectionResetError("connection closed by the peer")
-                                self._drain(conn, msgs)
+                        self._receive(conn)
                 except OSError as exc:
                     self._reconnect(f"receive failed ({exc})")
-            now = self._clock()
-            for m in msgs:
-                self._handle(m, now)
             self._tick(self._clock())
 
-    def _drain(self, conn: Any, msgs: list[Any]) -> None:
-        """Parse what is waiting (caller holds the I/O lock); hostile input is counted.
-
-        On UDP a datagram carries whole packets: a partial packet left over from the
-        previous datagram can never complete and is discarded, so that a truncated packet
-        cannot swallow the valid ones after it.
-        """
+    def _receive(self, conn: Any) -> None:
+        """Read and handle what is waiting, one datagram (stream: one message) at a time:
+        each is parsed under the I/O lock, stamped when read, and handled (cache,
+        listeners) before the next is read; at most ``_DRAIN_MAX`` reads, then the timers
+        run."""
+        if self.url.scheme == "tcp":
+            with self._io_lock:
+                if self._conn is conn and _stream_closed(conn, self.url):
+                    raise ConnectionResetError("connection closed by the peer")
         udp = self.url.scheme in ("udpin", "udpout")
         for _ in range(_DRAIN_MAX):
-            data = b""
-            if udp:
-                data = conn.recv()
-                if not data and conn.mav.buf_len() == 0:
+            with self._io_lock:
+                if self._conn is not conn:
                     return
-                if data and conn.mav.buf_len() > 0:
-                    self._inc("bad_data")
-                    self._rlog.warning(
-                        "partial", "link: truncated packet (%d bytes) dropped", conn.mav.buf_len()
-                    )
-                    _reset_parser(conn.mav)
-            try:
-                m = conn.mav.parse_char(data) if udp else conn.recv_msg()
-            except _PARSE_ERRORS as exc:  # the parser has already skipped the bad packet
-                self._inc("bad_data")
-                self._rlog.warning("parse", "link: undecodable packet dropped (%r)", exc)
-                continue
-            if m is not None:
-                msgs.append(m)
-            elif not udp or not data:
+                msgs = self._read_datagram(conn) if udp else self._read_stream(conn)
+            if msgs is None:
                 return
-            while udp:  # the rest of this datagram
-                try:
-                    m = conn.mav.parse_char(b"")
-                except _PARSE_ERRORS as exc:
-                    self._inc("bad_data")
-                    self._rlog.warning("parse", "link: undecodable packet dropped (%r)", exc)
-                    continue
-                if m is None:
-                    break
-                msgs.append(m)
+            for m, rx_ns in msgs:
+                self._handle(m, rx_ns)
+
+    def _parse_error(self, exc: Exception) -> None:
+        self._inc("bad_data")
+        self._rlog.warning("parse", "link: undecodable packet dropped (%r)", exc)
+
+    def _read_stream(self, conn: Any) -> list[tuple[Any, int]] | None:
+        """One message from a stream connection (caller holds the I/O lock); None when
+        nothing complete is waiting."""
+        try:
+            m = conn.recv_msg()
+        except _PARSE_ERRORS as exc:  # the parser has already skipped the bad packet
+            self._parse_error(exc)
+            return []
+        return None if m is None else [(m, self._clock())]
+
+    def _read_datagram(self, conn: Any) -> list[tuple[Any, int]] | None:
+        """The messages of one UDP datagram, stamped when it was read (caller holds the
+        I/O lock); None when nothing is waiting. Hostile input is counted.
+
+        A datagram carries whole packets: a partial packet left over from the previous
+        datagram can never complete and is discarded, so that a truncated packet cannot
+        swallow the valid ones after it.
+        """
+        mav = conn.mav
+        data = conn.recv()
+        rx_ns = self._clock()
+        if not data and mav.buf_len() == 0:
+            return None
+        if data and mav.buf_len() > 0:
+            self._inc("bad_data")
+            self._rlog.warning(
+                "partial", "link: truncated packet (%d bytes) dropped", mav.buf_len()
+            )
+            _reset_parser(mav)
+        out: list[tuple[Any, int]] = []
+        chunk = data
+        while True:
+            left = mav.buf_len() + len(chunk)
+            try:
+                m = mav.parse_char(chunk)
+            except _PARSE_ERRORS as exc:  # the parser has skipped the bad packet
+                self._parse_error(exc)
+                if mav.buf_len() >= left:  # ... or not: drop the rest of the datagram
+                    _reset_parser(mav)
+                    return out
+                chunk = b""
+                continue
+            if m is None:
+                return out if data or out else None
+            out.append((m, rx_ns))
+            chunk = b""
 
     def _reconnect(self, why: str) -> None:
         self._inc("reconnects")

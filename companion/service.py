@@ -15,6 +15,13 @@
    ``STOPPING=1``, closes the source, the link and the frame log, returns 0. A second
    signal during shutdown kills the process at once (default action).
 
+Latency: each frame record's ``timings_ms`` holds the stages of the latency, in ms since
+the frame was received (``Frame.rx_ns``): ``rx_decoded``, ``rx_dequeued`` (handed to the
+main loop), ``rx_hook`` (hook start), ``rx_sent`` (the hook's SET_POSITION_TARGET_LOCAL_NED
+written to the link) and ``rx_hook_end``; ``latency_ms`` is ``rx_sent``, or ``rx_hook_end``
+for a frame without a setpoint. The frame-log record is written after that, outside the
+latency.
+
 "Healthy" means the per-frame hook has not failed ``max_consecutive_failures`` frames in
 a row. A hook that raises is logged (rate-limited), the frame's log record carries the
 error and the loop goes on; when the hook keeps failing the watchdog pings stop, so
@@ -74,6 +81,8 @@ EXIT_CONFIG = 2  # a bad configuration or command line: a restart would not help
 #: ``hook(service, frame) -> fields for the frame log record (or None)``.
 FrameHook = Callable[["Service", Frame], Mapping[str, Any] | None]
 
+_SETPOINT = "SET_POSITION_TARGET_LOCAL_NED"  # the message whose send ends the latency
+_SENT_WAIT_S = 0.1  # how long a queued setpoint is waited for, s
 _EXTEND_S = 5.0  # start-up timeout extension sent while waiting for the autopilot, s
 
 
@@ -344,7 +353,9 @@ class Service:
             "width": w,
             "height": h,
         }
-        t0 = time.perf_counter_ns()
+        link = self.link
+        submitted = link.tx_submitted(_SETPOINT) if link is not None else 0
+        t0 = time.monotonic_ns()
         try:
             out = self.hook(self, frame)
         # The supervision boundary: one bad frame (or one bug on odd input) must not end
@@ -365,11 +376,23 @@ class Service:
             self.stats.consecutive_failures = 0
             if out:
                 record.update(out)
-        hook_ms = (time.perf_counter_ns() - t0) / 1e6
+        t1 = time.monotonic_ns()
+        sent = self._setpoint_sent_ns(link, submitted)
         timings = dict(record.get("timings_ms") or {})
-        timings["hook"] = hook_ms
+        timings["hook"] = (t1 - t0) / 1e6
+        for key, ns in (
+            ("rx_dequeued", frame.dequeued_ns),
+            ("rx_decoded", frame.decoded_ns),
+            ("rx_hook", t0),
+            ("rx_sent", sent),
+            ("rx_hook_end", t1),
+        ):
+            if ns is not None:
+                timings[key] = (ns - frame.rx_ns) / 1e6
         record["timings_ms"] = timings
-        record["latency_ms"] = (time.monotonic_ns() - frame.rx_ns) / 1e6
+        # frame received -> setpoint written to the link (or, with no setpoint for this
+        # frame, -> the hook's end)
+        record["latency_ms"] = ((t1 if sent is None else sent) - frame.rx_ns) / 1e6
         self.stats.frames += 1
         if self.frame_log is not None:
             try:
@@ -377,6 +400,20 @@ class Service:
             except (FrameLogError, OSError) as exc:
                 self.stats.frame_log_errors += 1
                 self._rlog.warning("framelog", "frame %d: not logged (%s)", frame.index, exc)
+
+    @staticmethod
+    def _setpoint_sent_ns(link: Link | None, submitted: int) -> int | None:
+        """When the hook's (last) setpoint was written to the link, ns; None if the hook
+        sent none. A setpoint the link had to queue is waited for (it is written by the
+        link's writer thread); one that was dropped or is still not written after
+        ``_SENT_WAIT_S`` counts as sent now (an upper bound)."""
+        if link is None:
+            return None
+        n = link.tx_submitted(_SETPOINT)
+        if n <= submitted:
+            return None
+        sent = link.wait_sent(_SETPOINT, n, _SENT_WAIT_S)
+        return time.monotonic_ns() if sent is None else sent
 
     def _shutdown(self) -> None:
         reason = self._stop_reason or "exiting"

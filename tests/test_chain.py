@@ -169,3 +169,49 @@ def test_chain_pose_feeds_the_ekf_mv_measurement() -> None:
     p_e = mv_position_e(E_T_T, res.pose.C_T_T, C_T_U)
     assert np.linalg.norm(p_e - E_T_U[:3, 3]) < 0.5  # metres, the UAV CG in E
     assert np.trace(mv_covariance_e(E_T_T, res.pose.C_T_T, res.n_matched)) < 0.05
+
+
+def test_corner_region_of_interest_around_the_prediction() -> None:
+    """The corners are looked for in the predicted projection's box plus the margin (every
+    corner taken as a match lies inside it), and the pose is the whole frame's."""
+    from vision.feature_model import project_features
+
+    image, truth, pred = frame(45.0, 7)
+    roi_chain = RefuelChain(CAM, model())
+    res = roi_chain.process(image, 0.0, pred)
+    full = RefuelChain(CAM, model(), options=ChainOptions(roi_margin_fraction=None))
+    ref = full.process(image, 0.0, pred)
+    assert res.valid and ref.valid and ref.roi is None and res.roi is not None
+    c0, r0, c1, r1 = res.roi
+    mdl = model()
+    px, vis = project_features(mdl.points_t, pred, CAM, 0.0, mdl.normals_t, mdl.view_cos)
+    margin = 0.1 * np.array([640, 480])
+    lo, hi = px[vis].min(axis=0) - margin, px[vis].max(axis=0) + margin
+    assert (c0, r0) == (max(int(np.floor(lo[0])), 0), max(int(np.floor(lo[1])), 0))
+    assert (c1, r1) == (min(int(np.ceil(hi[0])) + 1, 640), min(int(np.ceil(hi[1])) + 1, 480))
+    assert (c1 - c0) * (r1 - r0) < 0.9 * 640 * 480  # a real cut
+    pts = res.corners_px
+    assert np.all((pts[:, 0] >= c0 - 0.5) & (pts[:, 0] < c1) & (pts[:, 1] >= r0 - 0.5))
+    assert np.all(pts[:, 1] < r1) and res.n_corners <= ref.n_corners
+    assert res.pose is not None and ref.pose is not None
+    err = np.linalg.norm(uav_position_error(res.pose.C_T_T, truth))
+    err_ref = np.linalg.norm(uav_position_error(ref.pose.C_T_T, truth))
+    assert err < 0.5 and abs(err - err_ref) < 0.05, (err, err_ref)  # metres
+
+
+def test_region_of_interest_falls_back_to_the_whole_frame_and_checks_its_margin() -> None:
+    image, _, pred = frame(45.0, 8)
+    aside = pred.copy()
+    aside[1, 3] += 200.0  # 200 m to the side at 45 m range: no model point in view
+    chain = RefuelChain(CAM, model())
+    res = chain.process(image, 0.0, aside)
+    assert not res.valid and res.roi is None and res.n_corners > 0  # the whole frame
+    again = chain.process(image, 1.0, pred)  # after a lost frame: the whole frame again
+    assert again.valid and again.roi is None
+    tracked = chain.process(image, 1.1, aside)  # tracking: the prior's and the last pose's
+    assert tracked.valid and tracked.roi is not None  # box (the last estimate recovers it)
+    for bad in (0.0, 0.04, 1.5, float("nan")):
+        with pytest.raises(ChainError, match=f"roi_margin_fraction.*got {bad!r}"):
+            ChainOptions(roi_margin_fraction=bad)
+    with pytest.raises(ChainError, match="got 0.15"):
+        ChainOptions(roi_margin_fraction=0.15, gate_fraction=0.2)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -465,3 +466,81 @@ def test_benchmark_scene_is_deterministic() -> None:
     assert a.shape == (240, 320, 3) and a.dtype == np.uint8
     np.testing.assert_array_equal(a, b)
     assert np.any(a != c)
+
+
+# ---------------------------------------------------------------------------- region of interest
+
+
+def _in_box(points: np.ndarray, roi: tuple[int, int, int, int]) -> np.ndarray:
+    px = np.floor(points + 0.5)
+    return (px[:, 0] >= roi[0]) & (px[:, 1] >= roi[1]) & (px[:, 0] < roi[2]) & (px[:, 1] < roi[3])
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("roi", [(40, 30, 200, 150), (0, 0, 90, 240), (160, 0, 320, 100)])
+def test_roi_gives_the_whole_frame_corners_inside_it(
+    method: CornerMethod, roi: tuple[int, int, int, int]
+) -> None:
+    """With an absolute threshold the region's corners are the whole frame's corners whose
+    pixel lies inside: same pixels, responses (to float32 rounding) and descriptors (border
+    regions too)."""
+    bgr = cv2.cvtColor(textured_scene(21), cv2.COLOR_GRAY2BGR)
+    bgr[..., 2] = np.roll(bgr[..., 2], 3, axis=1)  # some colour for the hue
+    thr = 1e3 if method == "harris" else 1e-1
+    full = detect_corners(bgr, method=method, threshold=thr, relative_threshold=0.0, refine="none")
+    sub = detect_corners(
+        bgr, method=method, threshold=thr, relative_threshold=0.0, refine="none", roi=roi
+    )
+    inside = _in_box(full.points, roi)
+    assert 0 < len(sub) == int(inside.sum()) < len(full)
+    np.testing.assert_array_equal(sub.points, full.points[inside])
+    # float32 filters: SIMD lanes fall on other columns in the region (1 ulp)
+    np.testing.assert_allclose(sub.response, full.response[inside], rtol=1e-6)
+    np.testing.assert_array_equal(sub.area, full.area[inside])
+    np.testing.assert_array_equal(sub.hue, full.hue[inside])
+    sub_p = detect_corners(bgr, method=method, threshold=thr, relative_threshold=0.0, roi=roi)
+    full_p = detect_corners(bgr, method=method, threshold=thr, relative_threshold=0.0)
+    np.testing.assert_allclose(sub_p.points, full_p.points[inside], atol=1e-4)  # sub-pixel
+
+
+def test_roi_relative_threshold_and_max_corners_refer_to_the_region() -> None:
+    img = textured_scene(22)
+    roi = (100, 60, 220, 180)
+    full = detect_corners(img, relative_threshold=0.0, refine="none")
+    sub = detect_corners(img, max_corners=5, relative_threshold=0.0, refine="none", roi=roi)
+    inside = full.response[_in_box(full.points, roi)]
+    np.testing.assert_allclose(sub.response, inside[:5], rtol=1e-6)  # the region's 5 strongest
+    rel = detect_corners(img, relative_threshold=0.5, refine="none", roi=roi)
+    assert len(rel) and rel.response.min() >= 0.5 * inside.max()
+    assert np.all(_in_box(rel.points, roi))
+    whole = detect_corners(img, roi=(0, 0, 320, 240))
+    np.testing.assert_array_equal(whole.points, detect_corners(img).points)
+
+
+def test_roi_on_a_flat_region_is_empty() -> None:
+    img = textured_scene(23)
+    img[:60, :80] = 100
+    assert len(detect_corners(img, roi=(0, 0, 40, 30))) == 0
+
+
+@pytest.mark.parametrize(
+    "roi",
+    [(0, 0, 0, 10), (10, 0, 5, 10), (-1, 0, 10, 10), (0, 0, 41, 10), (0, 0, 10), (0.5, 0, 10, 10),
+     (True, 0, 10, 10), 7],
+)  # fmt: skip
+def test_bad_roi_raises(roi: object) -> None:
+    img = textured_scene(11, (40, 40))
+    with pytest.raises(CornerInputError, match=r"roi must be .*got " + re.escape(repr(roi))):
+        detect_corners(img, roi=roi)  # type: ignore[arg-type]
+
+
+def test_many_tied_maxima_keep_one_per_junction() -> None:
+    """A fine chessboard: thousands of equal-response maxima (the plateau rule's dilation
+    path), still one corner per X-junction."""
+    img = chessboard(60, 80, 6)
+    truth = chessboard_junctions(60, 80, 6)
+    c = detect_corners(img, min_distance=2)
+    assert len(c) == len(truth) == 59 * 79
+    k = np.round((c.points + 0.5) / 6.0)  # the junction (col, row) index of each corner
+    assert np.abs(k * 6.0 - 0.5 - c.points).max() < 0.2
+    assert len(np.unique(k, axis=0)) == len(truth)

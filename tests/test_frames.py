@@ -190,6 +190,9 @@ def test_mavlink_frames_round_trip_bit_exact(camera_link: Any) -> None:
         assert np.array_equal(frame.image, expected)  # the JPEG arrived bit-exact
         assert frame.index == k
         assert frame.stamp_ns == (1000 + 100 * k) * 1_000_000  # CAMERA_IMAGE_CAPTURED time
+        # stages: last chunk read -> decoded (on the reader thread) -> taken by read()
+        assert frame.decoded_ns is not None and frame.dequeued_ns is not None
+        assert frame.rx_ns <= frame.decoded_ns <= frame.dequeued_ns <= time.monotonic_ns()
 
 
 def test_mavlink_corrupt_and_truncated_frames_are_dropped(camera_link: Any) -> None:
@@ -225,6 +228,7 @@ def test_file_source_reads_a_video_written_with_videowriter(tmp_path: Path) -> N
         while (f := src.read(1.0)) is not None:
             frames.append(f)
     assert [f.index for f in frames] == list(range(n))
+    assert all(f.decoded_ns is None and f.dequeued_ns is None for f in frames)  # no such stages
     for f, img in zip(frames, written, strict=True):
         assert f.image.shape == (h, w, 3) and f.image.dtype == np.uint8
         err = np.abs(f.image.astype(np.int16) - img.astype(np.int16)).mean()

@@ -447,3 +447,67 @@ def test_serial_link_over_a_pty() -> None:
         t.join(timeout=2.0)
         os.close(master)
         os.close(slave)
+
+
+# -- sending and receive stamps -----------------------------------------------------------------
+def test_send_writes_at_once_and_stamps_the_write(peer: Peer) -> None:
+    kind = "SET_POSITION_TARGET_LOCAL_NED"
+    with make_link(f"udpout:127.0.0.1:{peer.port}") as link:
+        assert link.wait_connected(3.0)
+        assert link.tx_ns(kind) is None and link.tx_submitted(kind) == 0
+        for k in range(5):
+            sp = mavlink2.MAVLink_set_position_target_local_ned_message(
+                100 * k, 7, 1, mavlink2.MAV_FRAME_LOCAL_NED, 3072, float(k), 0, 0, 0, 0, 0, 0, 0,
+                0, 0, 0
+            )  # fmt: skip
+            before = time.monotonic_ns()
+            assert link.send(sp)
+            after = time.monotonic_ns()
+            # written on this thread before send() returned, not left to the writer thread
+            stamp = link.tx_ns(kind)
+            assert stamp is not None and before <= stamp <= after
+            assert link.tx_submitted(kind) == k + 1
+            assert link.wait_sent(kind, k + 1, 0.0) == stamp
+        assert link.wait_sent(kind, 6, 0.05) is None  # a sixth was never given
+        assert wait_until(lambda: len(peer.of_type(kind)) == 5, 2.0)
+        assert [m.x for m in peer.of_type(kind)] == [0.0, 1.0, 2.0, 3.0, 4.0]  # in order
+
+
+def test_send_before_start_is_queued_for_the_writer(peer: Peer) -> None:
+    link = Link(LinkSection(url=f"udpout:127.0.0.1:{peer.port}", **FAST))
+    msg = mavlink2.MAVLink_named_value_float_message(0, b"early", 1.5)
+    assert link.send(msg) and link.tx_ns("NAMED_VALUE_FLOAT") is None  # no connection yet
+    with link:
+        assert link.wait_sent("NAMED_VALUE_FLOAT", 1, 2.0) is not None
+        assert wait_until(lambda: bool(peer.of_type("NAMED_VALUE_FLOAT")), 2.0)
+    assert peer.of_type("NAMED_VALUE_FLOAT")[0].value == pytest.approx(1.5)
+
+
+def test_each_datagram_is_handled_before_the_next_is_read(peer: Peer) -> None:
+    """A listener sees a message stamped when its datagram was read, and before any later
+    datagram was parsed (the cache holds nothing newer yet)."""
+    seen: list[tuple[int, int, int | None]] = []  # (roll index, rx_ns, newest cached index)
+
+    def on_attitude(sample: Any) -> None:
+        newest = link.latest("ATTITUDE")
+        seen.append(
+            (round(sample.msg.roll * 100), sample.rx_ns, round(newest.msg.roll * 100))
+            if newest is not None
+            else (round(sample.msg.roll * 100), sample.rx_ns, None)
+        )
+        time.sleep(0.002)  # the later datagrams are all waiting in the socket by now
+
+    with make_link(f"udpout:127.0.0.1:{peer.port}", rates={}) as link:
+        link.add_listener(["ATTITUDE"], on_attitude)
+        assert link.wait_connected(3.0)
+        t0 = time.monotonic_ns()
+        with peer.lock:  # a burst: 40 datagrams back to back
+            for k in range(40):
+                peer.conn.mav.send(mavlink2.MAVLink_attitude_message(k, k / 100, 0, 0, 0, 0, 0))
+        assert wait_until(lambda: len(seen) == 40, 3.0)
+    assert [s[0] for s in seen] == list(range(40))
+    assert all(s[2] == s[0] for s in seen)  # the cache has this one, not a later one
+    stamps = [s[1] for s in seen]
+    assert stamps[0] >= t0 and stamps == sorted(stamps)
+    # stamped one by one as read (each after the previous one's 2 ms listener), not as a batch
+    assert len(set(stamps)) == 40

@@ -394,6 +394,74 @@ def test_request_stop_before_the_link_comes_up(
     assert notify.times("STOPPING") and svc.stats.frames == 0
 
 
+def test_latency_stages_end_at_the_setpoint_write(
+    tmp_path: Path, autopilot: Autopilot, notify: NotifyServer
+) -> None:
+    """Over MAVLink image transmission: each record's ``timings_ms`` has the stages in order
+    and ``latency_ms`` ends when the hook's setpoint was written (hook end without one)."""
+
+    def hook(service: Service, frame: Frame) -> Mapping[str, Any] | None:
+        link = service.link
+        assert link is not None
+        if frame.index % 2 == 0:  # a setpoint for even frames, then more work
+            link.send(
+                mavlink2.MAVLink_set_position_target_local_ned_message(
+                    frame.index,
+                    SYSID,
+                    1,
+                    mavlink2.MAV_FRAME_LOCAL_NED,
+                    3072,
+                    float(frame.index),
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )  # fmt: skip
+            )
+        time.sleep(0.02)
+        return None
+
+    cfg = CompanionConfig(
+        link=LinkSection(url=f"udpout:127.0.0.1:{autopilot.port}", sysid=SYSID),
+        frames=FramesSection(url="mavlink:"),
+    )
+    log = FrameLogWriter(tmp_path / "frames.jsonl")
+    svc = Service(cfg, hook, notifier=Notifier(notify.path), frame_log=log, watchdog_s=0.05)
+    t = threading.Thread(target=svc.run, daemon=True)
+    t.start()
+    assert wait_until(lambda: bool(autopilot.conn.clients), 5.0)
+    autopilot.beating.set()
+    assert wait_until(lambda: notify.times("READY") != [], 5.0)
+    for index in range(4):
+        autopilot.send_frame(image(index), index, 1000 + 100 * index)
+        assert wait_until(lambda n=index + 1: svc.stats.frames >= n, 5.0)
+    svc.request_stop("test")
+    t.join(timeout=10.0)
+    assert not t.is_alive()
+
+    records = read_frame_log(log.path)
+    assert [r["index"] for r in records] == [0, 1, 2, 3]
+    for r in records:
+        tm = r["timings_ms"]
+        stages = [tm["rx_decoded"], tm["rx_dequeued"], tm["rx_hook"]]
+        assert 0.0 <= stages[0] <= stages[1] <= stages[2] <= tm["rx_hook_end"]
+        assert tm["rx_hook_end"] - tm["rx_hook"] == pytest.approx(tm["hook"], abs=1e-3)
+        if r["index"] % 2 == 0:
+            assert tm["rx_hook"] <= tm["rx_sent"] <= tm["rx_hook_end"] - 15.0  # before the sleep
+            assert r["latency_ms"] == tm["rx_sent"]
+        else:
+            assert "rx_sent" not in tm and r["latency_ms"] == tm["rx_hook_end"]
+    with autopilot.lock:
+        got = [m for m in autopilot.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert [m.x for m in got] == [0.0, 2.0]
+
+
 @pytest.mark.parametrize(
     ("kw", "bad"),
     [

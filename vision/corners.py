@@ -31,7 +31,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal, cast
+from typing import Any, Literal, cast
 
 import cv2
 import numpy as np
@@ -323,7 +323,7 @@ def _response(
     if lo == hi:  # M = 0 exactly (the filters would leave 1e-6 rounding)
         return np.zeros(gray.shape, dtype=np.float32)
     h, w = gray.shape
-    halo = len(_gaussian_kernels(sigma_d)[0]) // 2 + len(_gaussian_kernels(sigma_i)[0]) // 2
+    halo = _halo(sigma_d, sigma_i)
     threads = cv2.getNumThreads()
     n = max(1, min(round(h * w / _BLOCK_PIXELS), h // (2 * halo))) if threads > 1 else 1
     if n == 1:
@@ -544,6 +544,7 @@ def detect_corners(
     sigma_i: float = 2.0,
     k: float = 0.04,
     eps: float = 1e-6,
+    roi: tuple[int, int, int, int] | None = None,
 ) -> Corners:
     """Harris (eq 7) or Noble (eq 8) corners: threshold, local maxima, area and hue.
 
@@ -575,11 +576,21 @@ def detect_corners(
         is); a refinement moving more than ``2 sigma_i`` px is rejected. "none": the pixel.
     sigma_d, sigma_i, k, eps
         As for :func:`harris_response` and :func:`noble_response`.
+    roi : (col0, row0, col1, row1), ints, pixels, optional
+        Region of interest (half-open: columns col0..col1-1, rows row0..row1-1): only
+        corners whose pixel lies inside are returned. The work is done on the region
+        grown by the filters' and the suppression's reach (clipped to the image), so a
+        corner inside has the pixel, response (to float32 rounding), position and
+        descriptors the whole-frame run gives it ("vertex" positions: within 0.01 px,
+        ``cv2.cornerSubPix``'s tolerance); ``relative_threshold``, the float32 noise floor
+        and ``max_corners`` then refer to the region (its peak response, its strongest
+        corners).
 
     Returns
     -------
     Corners
-        Sorted by decreasing response; empty for a constant image.
+        Sorted by decreasing response; empty for a constant image (or region). Positions
+        are in the whole image's pixels, also with ``roi``.
     """
     if method not in _METHODS:
         raise CornerInputError(f"method must be one of {_METHODS}; got {method!r}")
@@ -602,6 +613,17 @@ def detect_corners(
         or max_corners < 1
     ):
         raise CornerInputError(f"max_corners must be None or an int >= 1; got {max_corners!r}")
+    inside: tuple[int, int, int, int] | None = None
+    origin = (0, 0)
+    if roi is not None:
+        c0, r0, c1, r1 = _check_roi(roi, img.shape)
+        h, w = img.shape[:2]
+        reach = _halo(sd, si) + int(min_distance) + 1  # filters, suppression, sub-pixel
+        top, left = max(0, r0 - reach), max(0, c0 - reach)
+        bottom, right = min(h, r1 + reach), min(w, c1 + reach)
+        img = img[top:bottom, left:right]
+        origin = (left, top)
+        inside = (c0 - left, r0 - top, c1 - left, r1 - top)
 
     gray = _to_gray(img)
     lo, hi, _, _ = cv2.minMaxLoc(gray)
@@ -616,15 +638,18 @@ def detect_corners(
     local_max = cv2.dilate(c, np.ones((size, size), np.uint8), borderType=cv2.BORDER_REPLICATE)
     mask = cv2.compare(c, local_max, cv2.CMP_EQ)  # 255 where C is its window's maximum
     cv2.bitwise_and(mask, (c >= level).view(np.uint8), dst=mask)  # 1 where also >= level
-    # Plateaus: drop a maximum when another one precedes it (raster order) in its window.
-    before = np.zeros((size, size), np.uint8)
-    before[:min_distance] = 1
-    before[min_distance, :min_distance] = 1
-    earlier = cv2.dilate(mask, before, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    found = cv2.findNonZero(cv2.compare(mask, earlier, cv2.CMP_GT))  # raster order
+    found = cv2.findNonZero(mask)  # raster order
     if found is None:
         return _empty()
     cols, rows = found.reshape(-1, 2).astype(np.intp).T
+    keep = _first_of_plateaus(rows, cols, c[rows, cols], int(min_distance), mask)
+    if keep is not None:
+        rows, cols = rows[keep], cols[keep]
+    if inside is not None:
+        keep = (cols >= inside[0]) & (rows >= inside[1]) & (cols < inside[2]) & (rows < inside[3])
+        cols, rows = cols[keep], rows[keep]
+        if len(rows) == 0:
+            return _empty()
 
     resp = c[rows, cols].astype(np.float64)
     order = np.argsort(-resp, kind="stable")
@@ -638,7 +663,75 @@ def detect_corners(
         points = _vertex(gray, points, si)
     idx = np.column_stack((cols, rows))
     hue = _hue(img, idx) if img.ndim == 3 else np.zeros(len(idx))
-    return Corners(points=points, response=resp, area=_area(gray, idx), hue=hue)
+    area = _area(gray, idx)
+    if origin != (0, 0):
+        points += np.array(origin, dtype=np.float64)
+    return Corners(points=points, response=resp, area=area, hue=hue)
+
+
+def _first_of_plateaus(
+    rows: NDArray[np.intp],
+    cols: NDArray[np.intp],
+    values: F32Array,
+    min_distance: int,
+    mask: np.ndarray,
+) -> NDArray[np.bool_] | None:
+    """Plateaus: which of the maxima (raster order) to keep, None for all of them.
+
+    A maximum is dropped when another one precedes it in raster order within its
+    ``(2 min_distance + 1)``-square window. Two maxima that close are each in the other's
+    window, so they have equal C: only maxima whose value repeats are compared, pairwise
+    (there are none in a textured frame); many of them fall back to a dilation of the
+    ``mask`` of maxima (non-zero) by the window's preceding half.
+    """
+    v = np.sort(values)
+    if not np.any(v[1:] == v[:-1]):
+        return None
+    _, inverse, counts = np.unique(values, return_inverse=True, return_counts=True)
+    tied = np.flatnonzero(counts[inverse] > 1)
+    keep = np.ones(len(rows), dtype=bool)
+    if len(tied) <= 2000:
+        r, q, g = rows[tied], cols[tied], inverse[tied]
+        near = (np.abs(r[:, None] - r[None, :]) <= min_distance) & (
+            np.abs(q[:, None] - q[None, :]) <= min_distance
+        )
+        near &= g[:, None] == g[None, :]
+        keep[tied] = ~np.triu(near, 1).any(axis=0)  # (a, b), a < b: b has one before it
+        return keep
+    size = 2 * min_distance + 1
+    before = np.zeros((size, size), np.uint8)
+    before[:min_distance] = 1
+    before[min_distance, :min_distance] = 1
+    earlier = cv2.dilate(mask, before, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    keep[earlier[rows, cols] > 0] = False
+    return keep
+
+
+def _halo(sigma_d: float, sigma_i: float) -> int:
+    """Rows (or columns) beyond a block that its cornerness depends on: both kernel radii."""
+    return len(_gaussian_kernels(sigma_d)[0]) // 2 + len(_gaussian_kernels(sigma_i)[0]) // 2
+
+
+def _check_roi(roi: Any, shape: tuple[int, ...]) -> tuple[int, int, int, int]:
+    """``roi`` as ints ``(col0, row0, col1, row1)`` with 0 <= col0 < col1 <= W (rows alike)."""
+    h, w = shape[:2]
+    c0 = r0 = c1 = r1 = 0
+    try:
+        vals = tuple(roi)
+    except TypeError:
+        vals = ()
+    ok = len(vals) == 4 and all(
+        isinstance(v, int | np.integer) and not isinstance(v, bool) for v in vals
+    )
+    if ok:
+        c0, r0, c1, r1 = (int(v) for v in vals)
+        ok = 0 <= c0 < c1 <= w and 0 <= r0 < r1 <= h
+    if not ok:
+        raise CornerInputError(
+            f"roi must be 4 ints (col0, row0, col1, row1) with 0 <= col0 < col1 <= {w} and "
+            f"0 <= row0 < row1 <= {h}; got {roi!r}"
+        )
+    return c0, r0, c1, r1
 
 
 def _empty() -> Corners:
