@@ -97,6 +97,10 @@ class ChainOptions:
         at mid range, where the rim corners of a marker lie a few pixels from its centre.
     previous_max_age_s : float, s
         The last estimate, if at most this old, is tried as a second starting point.
+    complete_residual_px : float
+        An estimate matching every model point in view with an RMS residual within this,
+        or any with half of it, ends the frame's search (no rematch pass, no second
+        start).
     roi_margin_fraction : float or None
         Margin of the corner region of interest around the predicted projection, as a
         fraction of the image width (columns) and height (rows), in (0, 1]; it must exceed
@@ -116,6 +120,7 @@ class ChainOptions:
     outlier_px: float = 3.0
     min_distance_px: int = 6
     previous_max_age_s: float = 0.5
+    complete_residual_px: float = 1.0
     roi_margin_fraction: float | None = 0.1
 
     def __post_init__(self) -> None:
@@ -149,6 +154,7 @@ class ChainOptions:
             "max_residual_px",
             "outlier_px",
             "previous_max_age_s",
+            "complete_residual_px",
         ):
             v = getattr(self, name)
             if not v > 0.0:  # NaN fails too
@@ -460,10 +466,12 @@ class RefuelChain:
         # Second hypothesis: the last estimate, when recent. Up close a prediction off by a
         # marker's radius converges on the marker's rim corners instead of its centre (a
         # consistent but wrong pose); of the two, the one explaining more corners, then
-        # with the smaller residual, is kept.
+        # with the smaller residual, is kept. Not needed when the first already matched
+        # every model point in view with a small residual.
         last, last_t = self.previous, self._previous_t
         if (
-            last is not None
+            not self._complete(outcome, timings)
+            and last is not None
             and last_t is not None
             and 0.0 <= t_s - last_t <= self.options.previous_max_age_s
         ):
@@ -489,6 +497,24 @@ class RefuelChain:
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return ChainResult(t_s, True, "", pose, timings_ms=timings, **counts)
 
+    def _complete(
+        self, outcome: tuple[MatchResult, PoseResult] | str, timings: dict[str, float]
+    ) -> bool:
+        """Nothing left to gain from another pass or start: a residual within half of
+        ``complete_residual_px``, or every model point in view from the estimate matched
+        with a residual within it. (A pose on the rim corners of near markers leaves
+        some in view unmatched with a residual of about a pixel; a model point hidden by
+        the boom stays in view unmatched, hence the first rule.)"""
+        if isinstance(outcome, str):
+            return False
+        m, pose = outcome
+        if pose.residual <= 0.5 * self.options.complete_residual_px:
+            return True
+        if not pose.residual <= self.options.complete_residual_px:
+            return False
+        _, visible = self._project((pose.R_c_t, pose.t_c), timings)
+        return m.n_matched >= int(visible.sum())
+
     def _track(
         self,
         detected: FloatArray,
@@ -504,6 +530,8 @@ class RefuelChain:
                 return outcome if best is None else best  # keep the previous pass's pose
             if best is not None and np.array_equal(best[0].index, outcome[0].index):
                 return outcome  # the correspondences are settled
+            if self._complete(outcome, timings):
+                return outcome  # nothing left to gain from another pass
             best = outcome
             start = (outcome[1].R_c_t, outcome[1].t_c)
         assert best is not None  # the loop runs at least once

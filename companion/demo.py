@@ -289,6 +289,20 @@ def run_demo(args: argparse.Namespace) -> int:
 
 
 # -- scoring -------------------------------------------------------------------------------
+_LATENCY_STAGES = (
+    "rx_decoded", "rx_dequeued", "rx_hook", "rx_sent", "corners", "match", "pose", "refuel",
+)  # fmt: skip
+
+
+def _stage_medians(rows: list[dict[str, Any]], names: tuple[str, ...]) -> dict[str, float]:
+    out = {}
+    for k in names:
+        v = [float(r["timings_ms"][k]) for r in rows if k in r["timings_ms"]]
+        if v:
+            out[k] = float(np.median(v))
+    return out
+
+
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
     if not path.exists():
         return []
@@ -337,6 +351,7 @@ def load_series(out: Path) -> list[dict[str, Any]]:
                 "t": t,
                 "phase": r.get("phase"),
                 "latency_ms": r.get("latency_ms"),
+                "timings_ms": r.get("timings_ms") or {},
                 "true": _vec(truth.get(round(t * 1000))),
                 "fused": _vec(r.get("P_BR")),
                 "shadow": _vec(sh.get("P_BR")),
@@ -415,6 +430,9 @@ def analyse(out: Path, hold_target_s: float = 30.0, window_m: float = 0.5) -> di
             "p50": float(np.percentile(lat, 50)) if lat else None,
             "p99": float(np.percentile(lat, 99)) if lat else None,
         },
+        # medians, ms since the frame was received: decoded, dequeued, hook start,
+        # setpoint written; and the chain's own stages
+        "latency_stages_ms": _stage_medians(rows, _LATENCY_STAGES),
         "phases": [p for i, p in enumerate(phases) if i == 0 or phases[i - 1] != p],
         "frames": len(rows),
     }

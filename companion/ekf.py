@@ -376,21 +376,23 @@ def mv_pose_covariance_e(
         return None
     if residual_px < min_sigma_px:
         S = S * (min_sigma_px / max(residual_px, 1e-9)) ** 2
+    # mv_position_e is p_T + R_e_t R_c_t^T (c_u - t_c), c_u the UAV origin in C: linear
+    # in t_c; the angle columns by central differences of R_c_t^T (c_u - t_c)
     T = np.asarray(C_T_T, dtype=np.float64)
+    R_e_t = np.asarray(E_T_T, dtype=np.float64)[:3, :3]
+    c_u = np.asarray(C_T_U, dtype=np.float64)[:3, 3]
+    t_c = T[:3, 3]
     psi, theta, phi = euler_from_rotation(T[:3, :3])
-    X0 = np.array([*T[:3, 3], psi, theta, phi])
-    steps = np.array([1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])
+    angles = np.array([psi, theta, phi])
     J = np.zeros((3, 6))
-    for k in range(6):
-        cols = []
-        for sign in (1.0, -1.0):
-            X = X0.copy()
-            X[k] += sign * steps[k]
-            Tk = np.eye(4)
-            Tk[:3, :3] = rotation_from_euler(X[3], X[4], X[5])
-            Tk[:3, 3] = X[:3]
-            cols.append(mv_position_e(E_T_T, Tk, C_T_U))
-        J[:, k] = (cols[0] - cols[1]) / (2.0 * steps[k])
+    J[:, :3] = -R_e_t @ T[:3, :3].T
+    h = 1e-6
+    for k in range(3):
+        a, b = angles.copy(), angles.copy()
+        a[k] += h
+        b[k] -= h
+        d = (rotation_from_euler(*a) - rotation_from_euler(*b)).T @ (c_u - t_c) / (2.0 * h)
+        J[:, 3 + k] = R_e_t @ d
     cov = J @ S @ J.T
     if n_matched < MV_MIN_CORNERS:
         cov = cov * MV_FEW_CORNERS_FACTOR

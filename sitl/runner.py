@@ -613,17 +613,19 @@ class SitlRun:
         t2 = time.perf_counter()
         c.frames += 1
         c.last_frame = frame
-        if self.truth is not None:
-            self._record_frame(t, index, C_T_E, objs)
-        t3 = time.perf_counter()
         if self.options.lockstep:
+            # wait first: simulation time stands still, so the truth is the same, and its
+            # work then does not share the cores with the companion's frame
             ok = self.vehicle.wait_for_setpoint(_stamp_ms(t), self.options.lockstep_timeout_s)
             if not ok:
                 c.lockstep_timeouts += 1
+        t3 = time.perf_counter()
+        if self.truth is not None:
+            self._record_frame(t, index, C_T_E, objs)
         c.render_s += t1 - t0
         c.send_s += t2 - t1
-        c.truth_s += t3 - t2
-        c.wait_s += time.perf_counter() - t3
+        c.wait_s += t3 - t2
+        c.truth_s += time.perf_counter() - t3
 
     def _record_frame(
         self, t: float, index: int, C_T_E: FloatArray, objs: list[SceneObject]
