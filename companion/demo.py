@@ -43,7 +43,15 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["DemoError", "add_demo_arguments", "analyse", "run_demo", "write_inputs"]
+__all__ = [
+    "DemoError",
+    "JsonlTail",
+    "add_demo_arguments",
+    "analyse",
+    "run_demo",
+    "stop_process",
+    "write_inputs",
+]
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "sitl" / "scenarios" / "refuel.toml"
@@ -123,7 +131,7 @@ t_f_s = {float(t_f_s)!r}
 
 # -- reading the logs while they grow ----------------------------------------------------------
 @dataclass
-class _Tail:
+class JsonlTail:
     """Complete JSON lines appended to a file since the last read."""
 
     path: Path
@@ -195,7 +203,8 @@ class _Progress:
 
 
 # -- the run -------------------------------------------------------------------------------
-def _stop(proc: subprocess.Popen[bytes], sig: int, timeout_s: float = 10.0) -> None:
+def stop_process(proc: subprocess.Popen[bytes], sig: int, timeout_s: float = 10.0) -> int:
+    """Send ``sig`` (if it still runs), wait up to ``timeout_s``, then kill; the exit code."""
     if proc.poll() is None:
         proc.send_signal(sig)
         try:
@@ -203,6 +212,7 @@ def _stop(proc: subprocess.Popen[bytes], sig: int, timeout_s: float = 10.0) -> N
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+    return int(proc.returncode)
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -236,7 +246,7 @@ def run_demo(args: argparse.Namespace) -> int:
     sitl = subprocess.Popen(sitl_cmd, stdout=logs[0], stderr=subprocess.STDOUT, env=env, cwd=ROOT)
     comp = subprocess.Popen(comp_cmd, stdout=logs[1], stderr=subprocess.STDOUT, env=env, cwd=ROOT)
     progress = _Progress()
-    frames_tail, truth_tail = _Tail(_frame_log_file(out)), _Tail(out / "truth.jsonl")
+    frames_tail, truth_tail = JsonlTail(_frame_log_file(out)), JsonlTail(out / "truth.jsonl")
     reason = "time limit"
     try:
         while time.monotonic() - t_wall0 < args.time_limit:
@@ -257,8 +267,8 @@ def run_demo(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         reason = "interrupted"
     finally:
-        _stop(sitl, signal.SIGINT)
-        _stop(comp, signal.SIGTERM)
+        stop_process(sitl, signal.SIGINT)
+        stop_process(comp, signal.SIGTERM)
         for f in logs:
             f.close()
     if not args.quiet:
@@ -306,7 +316,7 @@ def _stage_medians(rows: list[dict[str, Any]], names: tuple[str, ...]) -> dict[s
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
     if not path.exists():
         return []
-    return _Tail(path).read()
+    return JsonlTail(path).read()
 
 
 def _vec(v: Any) -> np.ndarray | None:

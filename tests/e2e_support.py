@@ -13,7 +13,6 @@ which starts processes and always stops them.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -27,6 +26,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from companion.demo import JsonlTail
 
 __all__ = [
     "CLIENT_TIMEOUT_S",
@@ -235,34 +236,21 @@ def udp_sockets(pid: int) -> list[UdpSocket]:
     return found
 
 
-@dataclass
-class FrameLogTail:
+class FrameLogTail(JsonlTail):
     """The companion's per-frame log read while it grows: the phase and how long (in
     autopilot time) the current ``hold`` has lasted, as the companion itself sees it."""
 
-    path: Path
-    pos: int = 0
-    rest: str = ""
-    records: int = 0
-    phase: str = "-"
-    t_s: float = 0.0
-    hold_since_s: float | None = None
+    def __init__(self, path: Path) -> None:
+        super().__init__(path)
+        self.records = 0
+        self.phase = "-"
+        self.t_s = 0.0
+        self.hold_since_s: float | None = None
 
-    def read(self) -> None:
-        """Take in the complete lines appended since the last call."""
-        if not self.path.exists():
-            return
-        with self.path.open("r", encoding="utf-8") as f:
-            f.seek(self.pos)
-            chunk = f.read()
-            self.pos = f.tell()
-        lines = (self.rest + chunk).split("\n")
-        self.rest = lines.pop()
-        for line in lines:
-            try:
-                r: dict[str, Any] = json.loads(line)
-            except json.JSONDecodeError:
-                continue
+    def read(self) -> list[dict[str, Any]]:
+        """Take in the complete lines appended since the last call (and return them)."""
+        rows = super().read()
+        for r in rows:
             self.records += 1
             if r.get("stamp_ns") is None:
                 continue
@@ -272,6 +260,7 @@ class FrameLogTail:
                 self.hold_since_s = None
             elif self.hold_since_s is None:
                 self.hold_since_s = self.t_s
+        return rows
 
     def hold_s(self) -> float:
         """Autopilot seconds the current hold has lasted (0 outside hold)."""

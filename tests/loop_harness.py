@@ -29,7 +29,7 @@ from typing import IO, Any
 
 from mavlink_proxy import FaultPlan, FaultProxy
 
-from companion.demo import write_inputs
+from companion.demo import stop_process, write_inputs
 from companion.logs import parse_logfmt
 
 __all__ = ["ROOT", "LoopRun", "run_through_proxy"]
@@ -94,16 +94,10 @@ class LoopRun:
 
 
 def _stop(proc: subprocess.Popen[bytes], sig: int, timeout_s: float) -> tuple[int, float]:
-    """Send ``sig``; wait up to ``timeout_s``, then kill. (exit code, seconds to exit)."""
+    """:func:`companion.demo.stop_process`, timed: (exit code, seconds to exit)."""
     t0 = time.monotonic()
-    if proc.poll() is None:
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return int(proc.returncode), time.monotonic() - t0
+    code = stop_process(proc, sig, timeout_s)
+    return code, time.monotonic() - t0
 
 
 def run_through_proxy(
