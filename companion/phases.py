@@ -27,7 +27,9 @@ Phases
 ``breakaway``
     The eq 40 path from where it started to ``breakaway_br_m`` (aft and below) in
     ``breakaway_t_s``; then, with ``auto_retry`` and everything healthy, ``pre_contact``
-    again. The operator's RESET returns to ``link_wait``.
+    again. The operator's RESET returns to ``link_wait``. Entered for an untrusted
+    estimate (estimate loss, covariance), the path starts at the first trusted one; if
+    the estimate is lost during the breakaway, the path is suspended and restarts there.
 
 Breakaway causes (any of pre-contact, docking, contact, hold): link loss; estimate loss (no
 valid fused estimate for ``estimate_timeout_s``, or no finite ``P_BR``); divergence of the
@@ -379,7 +381,14 @@ def step_phase(
         # the breakaway path starts from an estimate that is trusted again, never from the
         # stale or diverged one that caused it
         trusted = not any(c in _UNTRUSTED for c, _ in health)
-        if state.entry_BR_p is None and entry_BR is not None and trusted:
+        if state.entry_BR_p is not None and not trusted:
+            # lost during the breakaway (a telemetry gap): the autopilot holds formation
+            # meanwhile, so the path's clock must not run on; it restarts at the next
+            # trusted estimate (from where the UAV is then, not where the path had got to)
+            new = dataclasses.replace(new, entry_BR_p=None)
+            why = "; ".join(w for c, w in health if c in _UNTRUSTED)
+            log.append(f"breakaway path suspended ({why}); restarts at the next trusted estimate")
+        elif state.entry_BR_p is None and entry_BR is not None and trusted:
             # the estimate came back: start the breakaway path from here
             new = dataclasses.replace(new, since_s=t, entry_BR_p=entry_BR)
             log.append(f"breakaway path starts at P_BR = {_fmt(entry_BR)} m")

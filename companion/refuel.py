@@ -31,6 +31,10 @@ Per frame (stamped in autopilot time):
    newest autopilot time seen (the autopilot stamps setpoints on arrival) and sent as
    SET_POSITION_TARGET_LOCAL_NED (type_mask 3072), one per frame: the camera rate.
 
+A frame that finds the UAV telemetry older than ``[guidance] estimate_timeout_s`` or the
+tanker datalink older than :data:`TANKER_TIMEOUT_S` (a link loss) is not flown from: no MV
+update, no setpoint, an estimate loss for the phase machine (``error`` says why).
+
 The returned record carries the :data:`companion.logs.FRAME_LOG_KEYS` fields.
 """
 
@@ -108,6 +112,11 @@ GPS_BIAS_GAIN = 0.02
 #: Per-frame gain of the low-pass on the offset of the autopilot's position from the fused
 #: one (10 Hz: a 2 s time constant, the autopilot's own GPS/INS blending of its GPS error).
 AP_OFFSET_GAIN = 0.05
+#: Age of the tanker datalink beyond which no setpoint is flown from the tanker track, s.
+#: The tanker flies straight and level (eq 29) and its track coasts at constant velocity
+#: through a short outage (2 s of NaN telemetry in the whole-loop fault test, 0.1 m off),
+#: but not through a link loss: coasted 4.3 s in turbulence it was 3.9 m off vertically.
+TANKER_TIMEOUT_S = 3.0
 #: Per-sample gain of the low-pass on the autopilot's GPS velocity used by guidance.
 UAV_VELOCITY_GAIN = 0.3
 _TELEMETRY = ("HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED")
@@ -450,6 +459,20 @@ class RefuelLoop:
             rec["phase"] = self.phases.phase.value
             rec["error"] = "waiting for the UAV's GPS and attitude and the tanker's datalink"
             return rec
+        stale = self._stale_telemetry(t_frame)
+        if stale is not None:
+            # Nothing from the autopilot or the tanker for longer than their timeouts (a
+            # link loss: the first thing heard again may be a frame). The coasted filter
+            # and the tanker track extrapolated at constant velocity are metres off in E (a
+            # setpoint from them was 3.9 m off the UAV vertically and jumped back on the
+            # next frame; the MV pose, relative to the stale tanker, would even have pulled
+            # the filter to it and looked trusted): no MV update and no setpoint. The phase
+            # machine sees an estimate loss, so a breakaway starts its path at the first
+            # trusted estimate after the telemetry is back (and the EKF restarted).
+            self._phase(link, t_frame, None, math.inf)
+            rec["phase"] = self.phases.phase.value
+            rec["error"] = stale
+            return rec
         ekf.predict_to(t_frame)
         t_ref = ekf.t_s
         uav = self.uav_state()
@@ -573,6 +596,27 @@ class RefuelLoop:
             },
         )
         return rec
+
+    def _stale_telemetry(self, t_s: float) -> str | None:
+        """Why the UAV telemetry (older than ``[guidance] estimate_timeout_s``, after which
+        the EKF is restarted) or the tanker datalink (older than :data:`TANKER_TIMEOUT_S`)
+        is too old at frame time ``t_s`` to fly from; None when both are fresh."""
+        checks = (
+            (
+                "UAV telemetry",
+                -math.inf if self._last_uav_t_s is None else self._last_uav_t_s,
+                self.cfg.guidance.estimate_timeout_s,
+            ),
+            ("tanker datalink", min(self.tanker.t_pos_s, self.tanker.t_att_s), TANKER_TIMEOUT_S),
+        )
+        old = [
+            f"{what} {t_s - t:.2f} s old (limit {limit:g} s)"
+            for what, t, limit in checks
+            if t_s - t > limit
+        ]
+        if not old:
+            return None
+        return f"waiting for fresh telemetry: {' and '.join(old)}; no MV update, no setpoint"
 
     def _mv_update(
         self,

@@ -69,9 +69,12 @@ and the previous target is kept. The position error fed to the law is clipped pe
 deflection rates and positions are clipped to the actuator limits, and the integral is
 frozen while anything saturates (conditional-integration anti-windup); it also runs only
 while an axis' error is inside ``integral_band_m`` (integral separation, which keeps a 1 m
-step from overshooting). When no setpoint has been accepted for ``timeout_s``, the
-autopilot raises :attr:`UavGuidedAutopilot.timed_out` and holds formation: the target
-becomes the tanker position plus the last accepted relative position, moving with the
+step from overshooting). The target velocity is kept within ``max_velocity_error_mps`` of
+the UAV's own and the target acceleration within ``max_accel_mps2`` (a leash: a large
+velocity error otherwise rate-saturates the pitch effectors into a divergent pitch
+oscillation). When no setpoint has been accepted for ``timeout_s``, the autopilot raises
+:attr:`UavGuidedAutopilot.timed_out` and holds formation: the target becomes the tanker
+position plus the relative position the target had got to (no position jump), moving with the
 tanker's velocity, with zero acceleration (wings level).
 """
 
@@ -404,6 +407,25 @@ class GuidedConfig:
     gust_max_mps : float, m/s
         Per-axis clip of the filtered wind fed forward (moderate turbulence is about
         2.2 m/s rms): beyond it the offsets would leave the small-perturbation range.
+    max_velocity_error_mps : float, m/s
+        Velocity leash (0: off): per ERF axis, the target velocity the law is given (its
+        feed-forward ``dx_ff, u_ff`` and, through them, the velocity error of eq 35) is kept
+        within this of the UAV's measured velocity, as :attr:`max_error_m` bounds the
+        position error (thesis 2.9: the linear design holds for small perturbations).
+        Without it a vertical-velocity step of 1.5 m/s in the setpoint stream (calm air,
+        a consistent descending target) rate-saturated the elevons and pitch flap and
+        diverged in pitch within 1.5 s; 1 m/s steps still settled. With 1 m/s, steps of
+        3 m/s either way peak at 0.45 rad/s pitch rate and settle (a target running
+        away at 6 m/s still departs: with both errors at their clips the law saturates).
+        A real guided mode does the same: ArduPilot's position controller limits the
+        velocity and acceleration it asks for (its leash). Cost: on the moderate-turbulence
+        docking path, seeds 0-15, mean RMS 0.189 against 0.181 m without, worst peak error
+        0.77 against 0.58 m; nothing in light turbulence; the 1 m vertical step overshoots
+        12% against 3%.
+    max_accel_mps2 : float, m/s^2
+        Per-axis clip of the target acceleration fed forward (0: off); 0.3 g, above what
+        the docking path and the tanker's motion in moderate turbulence ask for (2 m/s^2
+        raised that mean RMS to 0.192 m).
     update_every : int
         The law runs on every ``update_every``-th call and holds its commands in between
         (1: every 120 Hz world step; default 2: 60 Hz, which flies the benchmarks to the
@@ -436,6 +458,8 @@ class GuidedConfig:
     gust_feedforward: float = 1.0
     gust_filter_s: float = 0.25
     gust_max_mps: float = 3.0
+    max_velocity_error_mps: float = 1.0
+    max_accel_mps2: float = 3.0
     limits: SetpointLimits = field(default_factory=SetpointLimits)
 
     def __post_init__(self) -> None:
@@ -455,6 +479,10 @@ class GuidedConfig:
             raise ValueError(
                 f"GuidedConfig.gust_max_mps must be positive; got {self.gust_max_mps!r}"
             )
+        for name in ("max_velocity_error_mps", "max_accel_mps2"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0.0):
+                raise ValueError(f"GuidedConfig.{name} must be >= 0 and finite (0: off); got {v!r}")
         if not (np.isfinite(self.smoothing_min_m) and self.smoothing_min_m >= 0.0):
             raise ValueError(
                 f"GuidedConfig.smoothing_min_m must be >= 0; got {self.smoothing_min_m!r}"
@@ -735,7 +763,12 @@ class UavGuidedAutopilot:
             )
             return False
         p_old: FloatArray | None = None
-        if self._target is not None:
+        if self.timed_out and self._rel_hold is not None:
+            # leaving the formation hold: fade in from the hold target, not the stale one
+            held = self.target_at(sp.time_s)
+            if held is not None:
+                p_old = held[0]
+        elif self._target is not None:
             p_old = np.array(self._target.at_list(sp.time_s)[0])
         if sp.type_mask & 0x1FF == 0:  # position, velocity and acceleration all used
             p, v, a = sp.position_e.copy(), sp.velocity_e.copy(), sp.acceleration_e.copy()
@@ -789,7 +822,15 @@ class UavGuidedAutopilot:
         tanker = self._tanker()
         if silent and not self.timed_out:
             self.timed_out = True
-            if self._rel_hold is None:
+            if target is not None:
+                # The hold takes over from where the target has got to (position
+                # continuous), not from the last setpoint's relative position: the target
+                # was extrapolated for timeout_s with the setpoint's velocity and
+                # acceleration while the tanker moved on in turbulence, and that jump (up
+                # to a metre) rate-saturated every effector and set off a divergent pitch
+                # oscillation in light turbulence (the whole-loop link-loss test).
+                self._rel_hold = np.array(target.at_list(t)[0]) - tanker.position_e
+            elif self._rel_hold is None:
                 self._rel_hold = p_e - tanker.position_e
             since = "ever" if self._t_last_sp is None else f"{t - self._t_last_sp:.2f} s"
             log.warning(
@@ -858,6 +899,15 @@ class UavGuidedAutopilot:
         dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
         self._t_prev = t
         p_t, v_t, a_t = self._current_target(t, p_e)
+        dv_max, a_max = cfg.max_velocity_error_mps, cfg.max_accel_mps2
+        if dv_max > 0.0:  # velocity leash: the reference velocity within dv_max of the UAV's
+            v_uav = state.velocity_ned_mps.tolist()
+            v_t = [
+                u + (dv_max if d > dv_max else (-dv_max if d < -dv_max else d))
+                for u, d in ((u, w - u) for u, w in zip(v_uav, v_t, strict=True))
+            ]
+        if a_max > 0.0:
+            a_t = [a_max if a > a_max else (-a_max if a < -a_max else a) for a in a_t]
         # The vectors here have 3 to 36 entries: Python floats around the one gain product
         # cost a fraction of numpy's per-call overhead (and comparisons less than min/max).
         R = self._R_p_e

@@ -30,6 +30,7 @@ from sitl.setpoints import (
     TankerPose,
     validate_setpoint,
 )
+from vision.reference_path import docking_path
 
 MACH, ALT = 0.65, 6000.0
 TANKER_OFFSET = np.array([40.0, 0.0, -12.0])  # tanker CG relative to the UAV trim CG, ERF
@@ -327,6 +328,10 @@ def test_guided_config_checks() -> None:
         GuidedConfig(gust_filter_s=-0.1)
     with pytest.raises(ValueError, match="gust_max_mps.*0.0"):
         GuidedConfig(gust_max_mps=0.0)
+    with pytest.raises(ValueError, match="max_velocity_error_mps.*-1.0"):
+        GuidedConfig(max_velocity_error_mps=-1.0)
+    with pytest.raises(ValueError, match="max_accel_mps2.*inf"):
+        GuidedConfig(max_accel_mps2=float("inf"))
 
 
 def test_folded_gain_equals_the_explicit_law(formation: Formation) -> None:
@@ -415,3 +420,107 @@ def test_linearize_aircraft_matches_fdm_linearization() -> None:
     # the aircraft is left trimmed and ready to step
     st = ac.state()
     assert abs(st.V_mps - tr.V_mps) < 1e-6
+
+
+def _fly_recording(f: Formation, duration_s: float, setpoint_at: object) -> dict[str, float]:
+    """Fly like :meth:`Formation.fly`, setpoints from ``setpoint_at(t)`` (None: silence);
+    returns the peak pitch rate, roll and pitch deviation from trim (rad/s, rad) and the
+    final CG error to the autopilot's target (m). Stops early on a departure."""
+    st = f.ac.state()
+    peak = {"q": 0.0, "phi": 0.0, "dtheta": 0.0}
+    for k in range(int(round(duration_s * 120))):
+        f.t = st.t_s - f.t0
+        if k % 12 == 0:
+            sp = setpoint_at(f.t)  # type: ignore[operator]
+            if sp is not None:
+                f.ap.submit(sp)
+        f.ac.set_controls(f.ap.update(f.t, st))
+        f.ac.step()
+        st = f.ac.state()
+        peak["q"] = max(peak["q"], abs(st.q_rps))
+        peak["phi"] = max(peak["phi"], abs(st.phi_rad))
+        peak["dtheta"] = max(peak["dtheta"], abs(st.theta_rad - f.trim.theta_rad))
+        if peak["phi"] > 1.0:
+            break
+    f.t = st.t_s - f.t0
+    target = f.ap.target_at(f.t)
+    assert target is not None
+    peak["error"] = float(np.linalg.norm(st.position_ned_m - target[0]))
+    return peak
+
+
+def _descending(f: Formation, vz: float, t0: float = 1.0) -> object:
+    """A consistent stream: on the trim path, then descending at ``vz`` m/s from ``t0``."""
+
+    def sp(t: float) -> Setpoint:
+        s = max(t - t0, 0.0)
+        dv = np.array([0.0, 0.0, vz if t >= t0 else 0.0])
+        return Setpoint(t, f.nominal(t) + np.array([0.0, 0.0, vz * s]), f.v + dv)
+
+    return sp
+
+
+def test_velocity_leash_keeps_a_vertical_velocity_step_well_damped() -> None:
+    # without the leash a 1.5 m/s step of the stream's vertical velocity rate-saturates
+    # the pitch effectors into a divergent pitch oscillation (calm air)
+    f = Formation(GuidedConfig(max_velocity_error_mps=0.0))
+    unleashed = _fly_recording(f, 3.0, _descending(f, 1.5))
+    assert unleashed["q"] > 1.0, unleashed
+    for vz in (3.0, -3.0):
+        f = Formation()  # default leash, 1 m/s
+        out = _fly_recording(f, 6.0, _descending(f, vz))
+        assert out["q"] < 0.6 and out["phi"] < 0.05 and out["dtheta"] < 0.15, (vz, out)
+        # and it follows: on the 3 m/s descent (climb) within 0.3 m of the target at 6 s
+        assert out["error"] < 0.3, (vz, out)
+
+
+def test_formation_hold_starts_where_the_target_had_got_to() -> None:
+    # the last setpoint moves 0.8 m/s faster than the tanker and accelerates 0.6 m/s^2:
+    # extrapolated for the 0.5 s timeout it is 0.475 m ahead of its own relative position
+    f = Formation(GuidedConfig(timeout_s=0.5))
+    f.fly(0.5, lambda t: Setpoint(t, f.nominal(t), f.v))
+    t_sp = f.t
+    f.ap.submit(Setpoint(t_sp, f.nominal(t_sp), f.v + [0.8, 0.0, 0.0], np.array([0.6, 0, 0])))
+    before: np.ndarray | None = None
+    while not f.ap.timed_out:
+        target = f.ap.target_at(f.t)
+        assert target is not None
+        before = target[0] - f.tanker().position_e
+        f.fly(1.0 / 120.0)
+    after = f.ap.target_at(f.t)
+    assert after is not None and before is not None
+    # no jump: the hold keeps the relative position the target had reached (one 120 Hz
+    # step of 0.8-1.1 m/s relative motion apart), not the setpoint's 0.475 m behind it
+    rel = after[0] - f.tanker().position_e
+    assert np.linalg.norm(rel - before) < 0.02, (rel, before)
+    rel_sp = f.nominal(t_sp) - (f.p0 + TANKER_OFFSET + f.v * t_sp)
+    assert rel[0] - rel_sp[0] > 0.4
+    np.testing.assert_allclose(after[1], f.v)  # then the tanker's velocity
+
+
+def test_setpoint_jump_then_breakaway_path_does_not_depart_and_settles() -> None:
+    """The whole-loop link-loss case, calm air: formation hold, then one setpoint 3.9 m off
+    (velocity 2.3 m/s, acceleration 1.8 m/s^2 off), then a breakaway path from the UAV
+    receding 2.2 m/s aft along an eq 40 profile."""
+    f = Formation(GuidedConfig(timeout_s=0.5))
+    f.fly(1.0)  # no setpoints: formation hold
+    jump, dv = np.array([0.66, -0.63, -3.86]), np.array([2.25, 0.01, -1.33])
+    acc = np.array([-1.83, -0.14, 0.46])
+    start: dict[str, float | np.ndarray] = {}
+    BREAK = np.array([17.0, 0.0, 0.0])
+
+    def sp(t: float) -> Setpoint:
+        st = f.ac.state()
+        if not start:
+            start.update(t=t, rel=st.position_ned_m - f.tanker().position_e)
+            return Setpoint(t, st.position_ned_m + jump, st.velocity_ned_mps + dv, acc)
+        # eq 40 from BR0 to 0 in 8 s, shifted: the offset runs from 0 to -BR0 (17 m aft)
+        br, br_d, br_dd = docking_path(min(t - float(start["t"]), 8.0), BREAK, 8.0)
+        tk = f.tanker()
+        p = tk.position_e + start["rel"] + br[0] - BREAK
+        return Setpoint(t, p, tk.velocity_e + br_d[0], br_dd[0])
+
+    out = _fly_recording(f, 10.0, sp)
+    # (0.45 rad/s; 0.51 before the hold and leash fixes, which survived this one in calm air)
+    assert out["q"] < 0.5 and out["phi"] < 0.05 and out["dtheta"] < 0.1, out
+    assert out["error"] < 0.1, out  # settled on the path's end

@@ -388,3 +388,27 @@ def test_full_approach_in_sitl_light_turbulence() -> None:
     rms = np.sqrt(np.mean(np.array(hold_BR) ** 2, axis=0))
     assert np.all(rms < 0.3)  # m per axis during hold (measured about 0.05, 0.07, 0.19)
     assert envelope.violations == 0 and envelope.holds == 0 and ap.refused == 0
+
+
+def test_breakaway_path_suspended_while_the_estimate_is_lost_and_restarted_after() -> None:
+    # a breakaway for link loss keeps its estimate and starts its path at once
+    m, t = _drive(Phase.DOCKING)
+    out = m.step(_ok(t + 0.1, [5.0, 0.0, -1.0], link_ok=False))
+    assert out.phase is Phase.BREAKAWAY and out.causes == (Cause.LINK_LOSS,)
+    assert m.reference(t + 0.1) is not None
+    # then a telemetry gap: the estimate is 4 s old; the path stops (the autopilot holds
+    # formation meanwhile) instead of running on without the UAV
+    out = m.step(_ok(t + 4.3, None, link_ok=False, estimate_time_s=t + 0.1, sigma_m=1e9))
+    assert out.phase is Phase.BREAKAWAY and "breakaway path suspended" in out.log[0]
+    assert "4.20 s old" in out.log[0]
+    assert m.reference(t + 4.3) is None
+    # the first trusted estimate restarts it from where the UAV is then
+    out = m.step(_ok(t + 4.5, [6.0, 0.2, -1.5]))
+    assert "breakaway path starts at P_BR = [6.0, 0.2, -1.5]" in out.log[0]
+    ref = m.reference(t + 4.5)
+    assert ref is not None
+    np.testing.assert_allclose(ref.BR_des, [6.0, 0.2, -1.5])
+    np.testing.assert_allclose(ref.BR_dot_des, 0.0, atol=1e-12)
+    # and runs its full breakaway_t_s (3 s) from there before the retry
+    assert m.step(_ok(t + 7.4, [30.0, 0.0, -6.0])).phase is Phase.BREAKAWAY
+    assert m.step(_ok(t + 7.5, [30.0, 0.0, -6.0])).phase is Phase.PRE_CONTACT

@@ -222,3 +222,39 @@ def test_gps_bias_seen_by_mv_is_taken_out_of_the_gps_fixes() -> None:
     loop._gps = (t - 1.0, np.zeros(3), np.zeros(3))
     loop._track_gps_bias(t, uav_p)
     np.testing.assert_allclose(loop.gps_bias_e, bias, atol=1e-3)
+
+
+def test_no_setpoint_from_stale_telemetry_and_the_first_after_the_gap_is_at_the_uav() -> None:
+    """A link loss: the first thing heard again is a frame, 4 s after the last telemetry.
+    The coasted filter and the extrapolated tanker track are not flown from (no MV update,
+    no setpoint); once telemetry is back (EKF restarted) the breakaway path starts at the
+    fresh estimate and its first setpoint is at the UAV (CG target, m, E)."""
+    import dataclasses
+
+    from companion.phases import Phase
+
+    loop, uav_p, tanker_p = _flying_loop(3000)
+    link = _link()  # never connected: an active phase breaks away for link loss
+    rec = loop.process(link, _frame(3000))
+    loop.phases.state = dataclasses.replace(
+        loop.phases.state, phase=Phase.DOCKING, since_s=3.0, entry_BR_p=np.array(rec["P_BR"])
+    )
+    rec = loop.process(link, _frame(3100))
+    assert rec["phase"] == "breakaway" and rec["setpoint"] is not None  # fresh: flown
+    sent = loop.setpoints_sent
+    rec = loop.process(link, _frame(7100))  # 4.1 s without telemetry
+    assert rec.get("setpoint") is None and loop.setpoints_sent == sent, rec
+    assert rec["error"].startswith("waiting for fresh telemetry: UAV telemetry 4.10 s old")
+    assert "tanker datalink 4.10 s old (limit 3 s)" in rec["error"]
+    assert rec["phase"] == "breakaway"
+    assert loop.phases.state.entry_BR_p is None  # the path waits for a trusted estimate
+    for t_ms in range(7100, 7601, 20):
+        _feed(loop, t_ms, uav_p, tanker_p)
+    loop._drain(UAV)
+    rec = loop.process(link, _frame(7600))
+    assert rec["setpoint"] is not None
+    assert loop.phases.state.entry_BR_p is not None
+    sp_t = rec["setpoint"]["time_boot_ms"] * 1e-3
+    uav_now = uav_p + [V * sp_t, 0.0, 0.0]
+    np.testing.assert_allclose(rec["setpoint"]["position_e"], uav_now, atol=0.3)
+    np.testing.assert_allclose(rec["setpoint"]["velocity_e"], [V, 0.0, 0.0], atol=0.3)
