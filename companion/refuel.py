@@ -99,9 +99,12 @@ TANKER_SYSID = 2
 MV_REF_RANGE_M = 50.0
 #: MV covariance from the pose estimator (True) or from Table 11 grown with range.
 MV_COVARIANCE_FROM_ESTIMATOR = True
-#: Attitude sigma of the MV-implied UAV attitude (datalink tanker attitude sigma 0.1 deg,
-#: smoothed, plus the MV rotation), rad.
-MV_ATTITUDE_SIGMA_RAD = math.radians(0.1)
+#: Attitude sigma of the MV-implied UAV attitude, rad: the tanker track's attitude error
+#: (datalink noise 0.1 deg per sample, smoothed: 0.03-0.08 deg measured in the demo) and
+#: the MV rotation (0.01 deg up close, about 0.1 deg at 46 m). Tighter than either alone
+#: would suggest at range, on purpose: P_BR needs the relative attitude, which is what MV
+#: measures (0.05 deg against 0.1: whole-run ekf_over_baseline 0.289 against 0.303).
+MV_ATTITUDE_SIGMA_RAD = math.radians(0.05)
 #: Below this many matched corners the MV covariance is multiplied by 1000 (2.12.2.2).
 MV_FEW_CORNERS = 6
 #: Chi-square gate of an MV pose against the prediction (3 dof, p = 0.9999).
