@@ -125,9 +125,11 @@ def test_warm_start_recovers_noise_free_pose_exactly(estimator: Estimator) -> No
 def test_glsdc_cold_start_is_closed_form_and_mostly_inside_the_region() -> None:
     # The documented default start (weak perspective + POS) is deterministic, and from it
     # plain Gauss-Newton converges for nearly all pre-contact geometries.
+    # (the pose bench measures 92% of cold starts converging; 200 scenes keep the bound
+    # below several standard deviations of that rate)
     rng = np.random.default_rng(3)
     converged = 0
-    for _ in range(40):
+    for _ in range(200):
         P, px, R, t = scene(rng, int(rng.integers(5, 12)))
         uv = CAM.pixel_to_uv(px)
         X0 = glsdc_cold_start(P, uv, CAM.f)
@@ -136,7 +138,7 @@ def test_glsdc_cold_start_is_closed_form_and_mostly_inside_the_region() -> None:
         if res.converged:
             converged += 1
             assert np.abs(res.t_c - t).max() < 1e-6 and angle_between(res.R_c_t, R) < 1e-8
-    assert converged >= 36
+    assert converged >= 170
 
 
 def test_glsdc_is_plain_gauss_newton_from_its_start() -> None:
