@@ -147,9 +147,10 @@ def aerial_texture(
     sr = rng.integers(0, rows, n_seeds)
     sc = rng.integers(0, cols, n_seeds)
     seeds[sr, sc] = 0
-    _, labels = cv2.distanceTransformWithLabels(
+    _, labels_cv = cv2.distanceTransformWithLabels(
         seeds, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
     )
+    labels = np.asarray(labels_cv, dtype=np.intp)
     tones = rng.uniform(50.0, 200.0, int(labels.max()) + 1).astype(np.float32)
     img = tones[labels]
     # Value noise: weak at the texel scale, strongest near the field scale, fading above.
