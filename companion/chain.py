@@ -101,6 +101,13 @@ class ChainOptions:
         An estimate matching every model point in view with an RMS residual within this,
         or any with half of it, ends the frame's search (no rematch pass, no second
         start).
+    lhm_restart_px : float
+        LHM restarts from seven other rotations when its solution's RMS residual is above
+        this (``vision.pose_lhm.lhm_pose``'s ``restart_px``; a solution behind the camera
+        or not converged restarts regardless). Warm-started from the prediction, a large
+        residual here means a mismatched corner, which the outlier loop removes, not a
+        wrong minimum; the restarts made the slowest frames (8 LHM minimisations per
+        call). Default: off.
     roi_margin_fraction : float or None
         Margin of the corner region of interest around the predicted projection, as a
         fraction of the image width (columns) and height (rows), in (0, 1]; it must exceed
@@ -121,6 +128,7 @@ class ChainOptions:
     min_distance_px: int = 6
     previous_max_age_s: float = 0.5
     complete_residual_px: float = 1.0
+    lhm_restart_px: float = math.inf
     roi_margin_fraction: float | None = 0.1
 
     def __post_init__(self) -> None:
@@ -155,6 +163,7 @@ class ChainOptions:
             "outlier_px",
             "previous_max_age_s",
             "complete_residual_px",
+            "lhm_restart_px",
         ):
             v = getattr(self, name)
             if not v > 0.0:  # NaN fails too
@@ -305,7 +314,13 @@ class RefuelChain:
 
     def _estimate(self, pixels: FloatArray, prior: tuple[FloatArray, FloatArray]) -> PoseResult:
         if self.pose_method == "lhm":
-            return lhm_pose(self.model.points_t, pixels, self.camera, prior)
+            return lhm_pose(
+                self.model.points_t,
+                pixels,
+                self.camera,
+                prior,
+                restart_px=self.options.lhm_restart_px,
+            )
         return glsdc_pose(self.model.points_t, pixels, self.camera, prior)
 
     def _project(

@@ -482,6 +482,7 @@ class RefuelLoop:
         tanker_ref = self.tanker.at(t_ref)
         assert uav is not None and tanker_ref is not None
         C_T_T_pred = self.C_T_U @ invert_transform(uav.E_T_B) @ tanker_ref.E_T_B
+        uav_f = uav  # the predicted state, for the shadow figures after the setpoint
         res = self.chain.process(frame.image, t_frame, C_T_T_pred)
         tanker_f = self.tanker.at(t_frame)
         assert tanker_f is not None
@@ -497,19 +498,6 @@ class RefuelLoop:
                 self._note(mv_out, t_frame)
                 if mv_out.accepted and res.n_matched >= MV_FEW_CORNERS:
                     self._mv_attitude_update(ekf, t_frame, tanker_f.E_T_B, C_T_T)
-                    self._track_gps_bias(t_frame, p_mv)
-        p_gps = None
-        if self._gps is not None:
-            tg, pg, vg = self._gps
-            p_gps = pg + vg * (t_frame - tg)
-        shadow = (
-            interpolation_fusion_e(p_gps, p_mv, tanker_f.position_e) if p_gps is not None else None
-        )
-        br_gps = None if p_gps is None else self._br_at(p_gps, uav, tanker_f)
-        br_mv = None if p_mv is None else self._br_at(p_mv, uav, tanker_f)
-        br_shadow = (
-            None if shadow is None or not shadow.valid else self._br_at(shadow.r_F, uav, tanker_f)
-        )
         # guidance on the fused state at the filter's time
         t_now = ekf.t_s
         uav = self.uav_state()
@@ -548,6 +536,24 @@ class RefuelLoop:
             corrections = tuple(v.value for v in safe.corrections)
             if safe.setpoint is not None:
                 sp = self._send(link, safe.setpoint, round(t_frame * 1000))
+        # After the setpoint is out (none of this changes it; it is latency otherwise): the
+        # GPS bias the next fixes are corrected by, the shadow interpolation fusion and the
+        # P_BR of each source for the frame log.
+        if mv_out is not None and mv_out.accepted and res.n_matched >= MV_FEW_CORNERS:
+            assert p_mv is not None
+            self._track_gps_bias(t_frame, p_mv)
+        p_gps = None
+        if self._gps is not None:
+            tg, pg, vg = self._gps
+            p_gps = pg + vg * (t_frame - tg)
+        shadow = (
+            interpolation_fusion_e(p_gps, p_mv, tanker_f.position_e) if p_gps is not None else None
+        )
+        br_gps = None if p_gps is None else self._br_at(p_gps, uav_f, tanker_f)
+        br_mv = None if p_mv is None else self._br_at(p_mv, uav_f, tanker_f)
+        br_shadow = (
+            None if shadow is None or not shadow.valid else self._br_at(shadow.r_F, uav_f, tanker_f)
+        )
         rec.update(
             phase=self.phases.phase.value,
             timings_ms={**res.timings_ms, "refuel": (time.perf_counter() - t0) * 1e3},

@@ -155,6 +155,8 @@ def test_config_choices_and_bad_options() -> None:
         ChainOptions(gate_fraction=0.0)
     with pytest.raises(ChainError, match="max_residual_px"):
         ChainOptions(max_residual_px=float("nan"))
+    with pytest.raises(ChainError, match="lhm_restart_px must be > 0; got 0.0"):
+        ChainOptions(lhm_restart_px=0.0)
 
 
 def test_chain_pose_feeds_the_ekf_mv_measurement() -> None:
