@@ -48,6 +48,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from companion.collector import CollectorPacer
 from companion.config import CompanionConfig, parse_frame_url
 from companion.frames import (
     Frame,
@@ -149,6 +150,7 @@ class Service:
         max_consecutive_failures: int = 10,
         stats_period_s: float = 10.0,
         status_period_s: float = 1.0,
+        collector: CollectorPacer | None = None,
     ) -> None:
         if isinstance(max_consecutive_failures, bool) or max_consecutive_failures < 1:
             raise ServiceError(f"max_consecutive_failures = {max_consecutive_failures!r}: >= 1")
@@ -166,6 +168,8 @@ class Service:
         self.stats_period_s = stats_period_s
         self.status_period_s = status_period_s
         self.stats = ServiceStats()
+        # the garbage collector's older generations between frames (companion.collector)
+        self.collector = CollectorPacer() if collector is None else collector
         self.link: Link | None = None
         self.source: FrameSource | None = None
         self._stop = threading.Event()
@@ -230,6 +234,7 @@ class Service:
                 watchdog_s=self.watchdog_s if self.watchdog_s is not None else "off",
             )
             if self._wait_link():
+                self.collector.start()
                 self._loop()
         finally:
             self._shutdown()
@@ -277,6 +282,7 @@ class Service:
                 log_event(log, logging.INFO, "source_ended", "frame source ended; stopping")
                 self.request_stop("frame source ended")
                 break
+            self.collector.step(frame=frame is not None)  # after the frame's setpoint and log
             healthy = self.healthy
             if healthy != was_healthy:
                 self._health_changed(healthy)
@@ -432,5 +438,6 @@ class Service:
             self.link.close()
         if self.frame_log is not None:
             self.frame_log.close()
+        self.collector.stop()
         self.notifier.close()
         self._restore_signals()

@@ -115,6 +115,9 @@ class TimeBase:
         self._newest_local_ns: int | None = None
         self._last_out_ns: int | None = None
         self.refused_timesync = 0
+        # The fit of each source, until its anchors change: "now" is asked for every
+        # message received (an image is 150 of them) and the fit is numpy work.
+        self._fits: dict[str, TimeEstimate] = {}
 
     # -- observations ---------------------------------------------------------------------
     def observe_timesync(self, tc1_ns: int, ts1_ns: int, local_rx_ns: int) -> bool:
@@ -137,6 +140,7 @@ class TimeBase:
         with self._lock:
             self._note_ap_time(tc1_ns, local_rx_ns)
             self._anchors["timesync"].append((ts1_ns + rtt // 2, tc1_ns))
+            self._fits.pop("timesync", None)
         return True
 
     def observe_system_time(self, time_boot_ms: int, local_rx_ns: int) -> None:
@@ -145,6 +149,7 @@ class TimeBase:
         with self._lock:
             self._note_ap_time(ap, local_rx_ns)
             self._anchors["system_time"].append((local_rx_ns, ap))
+            self._fits.pop("system_time", None)
 
     def observe_message_time(self, time_boot_ms: int, local_rx_ns: int) -> None:
         """A message's own ``time_boot_ms`` (ms): a lower bound for "now"."""
@@ -177,6 +182,12 @@ class TimeBase:
         source = self._source(local_ns)
         if source == "none":
             return TimeEstimate(float("nan"), 1.0, "none", 0)
+        fit = self._fits.get(source)
+        if fit is None:
+            fit = self._fits[source] = self._fit(source)
+        return fit
+
+    def _fit(self, source: str) -> TimeEstimate:
         pts = np.array(self._anchors[source], dtype=np.float64)
         t_loc, t_ap = pts[:, 0], pts[:, 1]
         rate = 1.0
@@ -222,4 +233,5 @@ class TimeBase:
     def _reset(self) -> None:
         for q in self._anchors.values():
             q.clear()
+        self._fits.clear()
         self._newest_ap_ns = self._newest_local_ns = self._last_out_ns = None

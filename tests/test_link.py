@@ -273,6 +273,33 @@ def test_timebase_follows_a_faster_than_real_time_clock() -> None:
     assert tb.now_ns(int(3e9)) == late  # and never goes backwards
 
 
+def test_timebase_estimate_follows_every_new_anchor() -> None:
+    """The fit is kept between anchors (asked for at every message): each new anchor,
+    and a switch of source, gives the estimate a fresh time base fed the same gives."""
+    tb = TimeBase(min_rate_span_ns=500_000_000)
+    anchors: list[tuple[str, int, int]] = []
+    rng = np.random.default_rng(3)
+    for k in range(30):
+        local = int(k * 1e8)
+        ap = int(7e9 + 2.0 * local + rng.normal(0, 2e5))
+        kind = "timesync" if k >= 12 else "system_time"  # TIMESYNC takes over at k = 12
+        anchors.append((kind, ap, local))
+        if kind == "timesync":
+            assert tb.observe_timesync(ap, local - 100_000, local + 100_000)
+        else:
+            tb.observe_system_time(ap // 1_000_000, local)
+        fresh = TimeBase(min_rate_span_ns=500_000_000)
+        for kd, a, loc in anchors:
+            if kd == "timesync":
+                fresh.observe_timesync(a, loc - 100_000, loc + 100_000)
+            else:
+                fresh.observe_system_time(a // 1_000_000, loc)
+        for when in (local, local + 50_000_000):
+            assert tb.estimate(when) == fresh.estimate(when)
+    assert tb.estimate(int(3e9)).source == "timesync"
+    assert tb.estimate(int(3e9)).rate == pytest.approx(2.0, rel=1e-3)
+
+
 def test_timebase_system_time_fallback_and_refusals() -> None:
     tb = TimeBase()
     assert tb.now_ns(0) is None
