@@ -97,6 +97,9 @@ class ChainOptions:
         at mid range, where the rim corners of a marker lie a few pixels from its centre.
     previous_max_age_s : float, s
         The last estimate, if at most this old, is tried as a second starting point.
+    second_start_px : float
+        The last estimate is not tried when it projects the model points within this (RMS,
+        pixels) of the prediction: it would find the same matches and the same pose.
     complete_residual_px : float
         An estimate matching every model point in view with an RMS residual within this,
         or any with half of it, ends the frame's search (no rematch pass, no second
@@ -127,6 +130,7 @@ class ChainOptions:
     outlier_px: float = 3.0
     min_distance_px: int = 6
     previous_max_age_s: float = 0.5
+    second_start_px: float = 1.0
     complete_residual_px: float = 1.0
     lhm_restart_px: float = math.inf
     roi_margin_fraction: float | None = 0.1
@@ -162,6 +166,7 @@ class ChainOptions:
             "max_residual_px",
             "outlier_px",
             "previous_max_age_s",
+            "second_start_px",
             "complete_residual_px",
             "lhm_restart_px",
         ):
@@ -194,6 +199,8 @@ class ChainResult:
         ``corners``, ``project``, ``match``, ``pose`` and ``total``, milliseconds.
     roi : (col0, row0, col1, row1) or None, pixels
         The corner region of interest used (half-open bounds), None for the whole frame.
+    solves : int
+        Pose estimator calls this frame (passes, outlier drops and starts together).
     """
 
     t_s: float
@@ -206,6 +213,7 @@ class ChainResult:
     corners_px: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     timings_ms: dict[str, float] = field(default_factory=dict)
     roi: tuple[int, int, int, int] | None = None
+    solves: int = 0
 
 
 def _score(outcome: tuple[MatchResult, PoseResult]) -> tuple[int, float]:
@@ -264,6 +272,9 @@ class RefuelChain:
         self._projections: dict[bytes, tuple[FloatArray, NDArray[np.bool_]]] = {}
         self._model_rows = np.column_stack([model.area, model.hue])
         self._rlog = RateLimitedLog(log)
+        self._solves = 0  # pose estimator calls in the current frame
+        # this frame's estimates by their correspondences (MatchResult.index bytes)
+        self._outcomes: dict[bytes, tuple[MatchResult, PoseResult] | str] = {}
 
     @classmethod
     def from_config(
@@ -310,9 +321,13 @@ class RefuelChain:
             reason,
         )
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return ChainResult(t_s, False, reason, self._fallback(prior), timings_ms=timings, **counts)
+        fallback = self._fallback(prior)
+        return ChainResult(
+            t_s, False, reason, fallback, timings_ms=timings, solves=self._solves, **counts
+        )
 
     def _estimate(self, pixels: FloatArray, prior: tuple[FloatArray, FloatArray]) -> PoseResult:
+        self._solves += 1
         if self.pose_method == "lhm":
             return lhm_pose(
                 self.model.points_t,
@@ -376,7 +391,12 @@ class RefuelChain:
         prior: tuple[FloatArray, FloatArray],
         timings: dict[str, float],
     ) -> tuple[MatchResult, PoseResult] | str:
-        """Project with ``prior``, match, estimate; the pose, or why not (a message)."""
+        """Project with ``prior``, match, estimate; the pose, or why not (a message).
+
+        Correspondences already estimated from this frame (another pass or start matched
+        the same corners to the same model points) give that estimate again: the same
+        points give the same pose, and a rematch pass that finds the matches unchanged
+        costs no estimate (nor its outlier drops)."""
         px, visible = self._project(prior, timings)
         projected = np.column_stack([px, self._model_rows])
         projected[~visible] = np.nan
@@ -388,6 +408,22 @@ class RefuelChain:
             return f"matching failed: {exc}"
         finally:
             timings["match"] += (time.perf_counter() - t) * 1e3
+        key = m.index.tobytes()
+        done = self._outcomes.get(key)
+        if done is None:
+            done = self._estimate_matched(detected, m, visible, prior, timings)
+            self._outcomes[key] = done
+        return done
+
+    def _estimate_matched(
+        self,
+        detected: FloatArray,
+        m: MatchResult,
+        visible: NDArray[np.bool_],
+        prior: tuple[FloatArray, FloatArray],
+        timings: dict[str, float],
+    ) -> tuple[MatchResult, PoseResult] | str:
+        """The pose from the matches ``m`` (outliers dropped), or why not (a message)."""
         if m.n_matched < self.min_points:
             return (
                 f"too few matches: {m.n_matched} < {self.min_points} ({int(visible.sum())} "
@@ -410,7 +446,7 @@ class RefuelChain:
                 index = m.index.copy()
                 index[worst] = -1
                 m = MatchResult.from_index(index, detected)
-                pose = self._estimate(m.G_PM, prior)
+                pose = self._estimate(m.G_PM, (pose.R_c_t, pose.t_c))  # from the last
         except (ValueError, cv2.error) as exc:
             return f"pose estimation failed: {exc}"
         finally:
@@ -432,6 +468,8 @@ class RefuelChain:
         t0 = time.perf_counter()
         timings = dict.fromkeys(_STAGES, 0.0)
         self._projections.clear()
+        self._outcomes.clear()
+        self._solves = 0
         prior = _prediction(C_T_T_pred)
         if prior is None:
             return self._flag(
@@ -456,7 +494,8 @@ class RefuelChain:
         last, last_t = self.previous, self._previous_t
         if last is not None and last_t is not None:
             if 0.0 <= t_s - last_t <= self.options.previous_max_age_s:  # tried below as well
-                starts.append((last.R_c_t, last.t_c))
+                if self._distinct(prior, (last.R_c_t, last.t_c), timings):
+                    starts.append((last.R_c_t, last.t_c))
         roi = self._roi(starts, timings)
         t = time.perf_counter()
         try:
@@ -482,15 +521,11 @@ class RefuelChain:
         # marker's radius converges on the marker's rim corners instead of its centre (a
         # consistent but wrong pose); of the two, the one explaining more corners, then
         # with the smaller residual, is kept. Not needed when the first already matched
-        # every model point in view with a small residual.
-        last, last_t = self.previous, self._previous_t
-        if (
-            not self._complete(outcome, timings)
-            and last is not None
-            and last_t is not None
-            and 0.0 <= t_s - last_t <= self.options.previous_max_age_s
-        ):
-            other = self._track(detected, (last.R_c_t, last.t_c), timings)
+        # every model point in view with a small residual, nor when the two starts project
+        # the model within ``second_start_px`` of each other (the same matches, the same
+        # pose: the EKF prediction follows the last estimate closely in steady tracking).
+        if len(starts) > 1 and not self._complete(outcome, timings):
+            other = self._track(detected, starts[1], timings)
             if not isinstance(other, str) and (
                 isinstance(outcome, str) or _score(other) > _score(outcome)
             ):
@@ -510,7 +545,23 @@ class RefuelChain:
         self.previous, self._previous_t = pose, t_s
         self._tracking = True
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return ChainResult(t_s, True, "", pose, timings_ms=timings, **counts)
+        return ChainResult(t_s, True, "", pose, timings_ms=timings, solves=self._solves, **counts)
+
+    def _distinct(
+        self,
+        a: tuple[FloatArray, FloatArray],
+        b: tuple[FloatArray, FloatArray],
+        timings: dict[str, float],
+    ) -> bool:
+        """Whether poses ``a`` and ``b`` project the model points in view of both more than
+        ``second_start_px`` (RMS) apart; True when no point is in view of both."""
+        pa, va = self._project(a, timings)
+        pb, vb = self._project(b, timings)
+        both = va & vb
+        if not both.any():
+            return True
+        d2 = np.sum(np.square(pa[both] - pb[both]), axis=1)
+        return not float(np.sqrt(d2.mean())) <= self.options.second_start_px
 
     def _complete(
         self, outcome: tuple[MatchResult, PoseResult] | str, timings: dict[str, float]

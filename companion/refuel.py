@@ -563,6 +563,7 @@ class RefuelLoop:
                 "valid": res.valid,
                 "reason": res.reason,
                 "residual_px": None if res.pose is None or not res.valid else res.pose.residual,
+                "solves": res.solves,
             },
             pose=res.pose.C_T_T if res.valid and res.pose is not None else None,
             ekf={
