@@ -133,7 +133,7 @@ class ChainOptions:
     second_start_px: float = 1.0
     complete_residual_px: float = 1.0
     lhm_restart_px: float = math.inf
-    roi_margin_fraction: float | None = 0.1
+    roi_margin_fraction: float | None = 0.07
 
     def __post_init__(self) -> None:
         if self.corner_method not in ("harris", "noble"):

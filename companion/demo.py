@@ -157,6 +157,9 @@ class JsonlTail:
         return out
 
 
+SITL_NICE = 10  # the simulator's scheduling priority below the companion's (see run_demo)
+
+
 def _frame_log_file(out: Path) -> Path:
     return out / "frames.jsonl"
 
@@ -244,6 +247,10 @@ def run_demo(args: argparse.Namespace) -> int:
     comp_cmd = [sys.executable, "-m", "companion", "run", "--config", str(config),
                 "--frame-log", str(_frame_log_file(out))]  # fmt: skip
     sitl = subprocess.Popen(sitl_cmd, stdout=logs[0], stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    # The simulator stands in for the airframe's own computers, which in flight are not on
+    # the companion's cores: it yields them to the companion (a setpoint's send woke it
+    # onto the companion's core, 1.4 ms at p90 in the send alone, 0.4 ms niced).
+    os.setpriority(os.PRIO_PROCESS, sitl.pid, SITL_NICE)
     comp = subprocess.Popen(comp_cmd, stdout=logs[1], stderr=subprocess.STDOUT, env=env, cwd=ROOT)
     progress = _Progress()
     frames_tail, truth_tail = JsonlTail(_frame_log_file(out)), JsonlTail(out / "truth.jsonl")
@@ -301,6 +308,7 @@ def run_demo(args: argparse.Namespace) -> int:
 # -- scoring -------------------------------------------------------------------------------
 _LATENCY_STAGES = (
     "rx_decoded", "rx_dequeued", "rx_hook", "rx_sent", "corners", "match", "pose", "refuel",
+    "loop_predict", "loop_chain", "loop_fuse", "loop_guide", "loop_send",
 )  # fmt: skip
 
 

@@ -238,6 +238,22 @@ class TankerTrack:
         return BodyState(p, self.velocity_e, self.euler, rates)
 
 
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+def _stage_ms(t0: float, marks: dict[str, float]) -> dict[str, float]:
+    """Each stage's duration (ms) from ``perf_counter`` marks taken at its end, in order
+    from ``t0``: ``predict`` (telemetry drained, filter predicted, the pose predicted),
+    ``chain``, ``fuse`` (the MV updates), ``guide`` (phase, guidance and envelope),
+    ``send``; ``chain`` is also in the chain's own ``total``."""
+    out, prev = {}, t0
+    for name, t in marks.items():
+        out[f"loop_{name}"] = (t - prev) * 1e3
+        prev = t
+    return out
+
+
 def _sample_time_s(s: TelemetrySample) -> float:
     m = s.msg
     if s.msg.get_type() == "HIGHRES_IMU":
@@ -483,7 +499,9 @@ class RefuelLoop:
         assert uav is not None and tanker_ref is not None
         C_T_T_pred = self.C_T_U @ invert_transform(uav.E_T_B) @ tanker_ref.E_T_B
         uav_f = uav  # the predicted state, for the shadow figures after the setpoint
+        stages = {"predict": time.perf_counter()}
         res = self.chain.process(frame.image, t_frame, C_T_T_pred)
+        stages["chain"] = time.perf_counter()
         tanker_f = self.tanker.at(t_frame)
         assert tanker_f is not None
         p_mv = None
@@ -498,6 +516,7 @@ class RefuelLoop:
                 self._note(mv_out, t_frame)
                 if mv_out.accepted and res.n_matched >= MV_FEW_CORNERS:
                     self._mv_attitude_update(ekf, t_frame, tanker_f.E_T_B, C_T_T)
+        stages["fuse"] = time.perf_counter()
         # guidance on the fused state at the filter's time
         t_now = ekf.t_s
         uav = self.uav_state()
@@ -534,8 +553,10 @@ class RefuelLoop:
             )
             safe = self.envelope.apply(g.setpoint, tanker, ms)
             corrections = tuple(v.value for v in safe.corrections)
+            stages["guide"] = time.perf_counter()
             if safe.setpoint is not None:
                 sp = self._send(link, safe.setpoint, round(t_frame * 1000))
+                stages["send"] = time.perf_counter()
         # After the setpoint is out (none of this changes it; it is latency otherwise): the
         # GPS bias the next fixes are corrected by, the shadow interpolation fusion and the
         # P_BR of each source for the frame log.
@@ -556,7 +577,7 @@ class RefuelLoop:
         )
         rec.update(
             phase=self.phases.phase.value,
-            timings_ms={**res.timings_ms, "refuel": (time.perf_counter() - t0) * 1e3},
+            timings_ms={**res.timings_ms, **_stage_ms(t0, stages), "refuel": _ms(t0)},
             corners={"n": res.n_corners},
             matches={
                 "n_matched": res.n_matched,

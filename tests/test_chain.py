@@ -187,7 +187,7 @@ def test_corner_region_of_interest_around_the_prediction() -> None:
     c0, r0, c1, r1 = res.roi
     mdl = model()
     px, vis = project_features(mdl.points_t, pred, CAM, 0.0, mdl.normals_t, mdl.view_cos)
-    margin = 0.1 * np.array([640, 480])
+    margin = 0.07 * np.array([640, 480])
     lo, hi = px[vis].min(axis=0) - margin, px[vis].max(axis=0) + margin
     assert (c0, r0) == (max(int(np.floor(lo[0])), 0), max(int(np.floor(lo[1])), 0))
     assert (c1, r1) == (min(int(np.ceil(hi[0])) + 1, 640), min(int(np.ceil(hi[1])) + 1, 480))
