@@ -28,8 +28,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import math
+import signal
 import sys
 from pathlib import Path
+from types import FrameType
 
 from sitl.runner import RunnerError, RunOptions, RunStatus, SitlRun
 from sitl.scenario import ScenarioError, load_scenario
@@ -78,6 +80,18 @@ def _progress(status: RunStatus) -> None:
     sys.stderr.flush()
 
 
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _stop_on_signals() -> dict[int, object]:
+    """SIGINT and SIGTERM end the run like Ctrl-C (recorders closed, exit 130), also when
+    the SITL was started with SIGINT ignored, as a shell's background jobs are (the demo
+    under nohup otherwise ran on to the scenario's end after being told to stop). Returns
+    the handlers replaced."""
+    return {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``sitl`` console script; returns the exit status."""
     args = build_parser().parse_args(argv)
@@ -110,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{host}:{port}; recording to {out}",
         file=sys.stderr,
     )
+    replaced = _stop_on_signals()
     try:
         with run:
             if args.wait_client > 0 and not run.wait_for_client(args.wait_client):
@@ -118,6 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\nsitl: interrupted", file=sys.stderr)
         return 130
+    finally:
+        for sig, handler in replaced.items():
+            signal.signal(sig, handler)  # type: ignore[arg-type]
     if not args.quiet:
         sys.stderr.write("\n")
     print(f"sitl: done: {status.line()}", file=sys.stderr)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
@@ -98,3 +100,36 @@ def test_bad_inputs_exit_2_in_process(tmp_path: Path, capsys: pytest.CaptureFixt
         main(["run", "--scenario", "refuel", "--remote", "nowhere"])
     assert e.value.code == 2
     assert "--remote = 'nowhere'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_run_stops_on_sigint_and_sigterm_even_with_sigint_ignored(
+    tmp_path: Path, sig: signal.Signals
+) -> None:
+    """A shell's background job starts with SIGINT ignored (and Python then leaves it so):
+    the run still stops on SIGINT or SIGTERM, closing its recorders (exit 130)."""
+    out = tmp_path / "rec"
+
+    def ignore_sigint() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    cmd = [sys.executable, "-m", "sitl.cli", "run", "--scenario", "refuel", "--duration",
+           "600", "--port", "0", "--out", str(out), "--quiet"]  # fmt: skip
+    p = subprocess.Popen(
+        cmd, cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=ignore_sigint
+    )
+    try:
+        deadline = time.monotonic() + 30.0
+        while not (out / "truth.jsonl").exists() or (out / "truth.jsonl").stat().st_size == 0:
+            assert time.monotonic() < deadline and p.poll() is None, "the run did not start"
+            time.sleep(0.1)
+        time.sleep(0.5)
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=15)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert "sitl: interrupted" in err
+    truth = read_truth(out / "truth.jsonl")  # complete lines: the recorder was closed
+    assert truth and truth[0]["source"] == "run"
