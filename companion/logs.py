@@ -134,7 +134,8 @@ def fields(event: str | None = None, **values: object) -> dict[str, Any]:
 
 def log_event(logger: logging.Logger, level: int, event: str, msg: str, **values: object) -> None:
     """Log ``msg`` as event ``event`` with ``key=value`` fields ``values``."""
-    logger.log(level, "%s", msg, extra=fields(event, **values))
+    if logger.isEnabledFor(level):  # the per-frame debug line costs nothing when off
+        logger.log(level, "%s", msg, extra=fields(event, **values))
 
 
 class LogfmtFormatter(logging.Formatter):
