@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import pickle
 from collections.abc import Callable
 from typing import Any
 
@@ -235,7 +238,7 @@ def test_warm_start_needs_fewer_iterations_than_cold(estimator: Estimator) -> No
 
 
 def test_lhm_plain_orthogonal_iteration_reaches_the_same_minimum() -> None:
-    # The Gauss-Newton polish changes the speed, not the answer: the paper's plain
+    # The Newton polish changes the speed, not the answer: the paper's plain
     # orthogonal iteration, run long enough, lands on the same minimum of eq 22.
     rng = np.random.default_rng(20)
     for _ in range(5):
@@ -246,6 +249,65 @@ def test_lhm_plain_orthogonal_iteration_reaches_the_same_minimum() -> None:
         assert plain.converged and plain.iterations > fast.iterations
         np.testing.assert_allclose(plain.t_c, fast.t_c, atol=1e-7)
         assert angle_between(plain.R_c_t, fast.R_c_t) < 1e-8
+
+
+def test_lhm_warm_start_newton_steps_converge_quadratically() -> None:
+    # From the pose one frame earlier the exact-Hessian Newton steps need two or three
+    # iterations (quadratic convergence despite the noise) and land on the minimum the plain
+    # orthogonal iteration finds.
+    rng = np.random.default_rng(21)
+    its = []
+    for _ in range(10):
+        P, px, R, t = scene(rng, 10)
+        noisy = px + rng.normal(0.0, 0.5, px.shape)
+        warm = lhm_pose(P, noisy, CAM, prior(rng, R, t))
+        plain = lhm_pose(P, noisy, CAM, polish=False, max_iterations=5000, tol=1e-12)
+        assert warm.converged and warm.iterations <= 3
+        its.append(warm.iterations)
+        assert angle_between(plain.R_c_t, warm.R_c_t) < 1e-9
+        np.testing.assert_allclose(warm.t_c, plain.t_c, atol=1e-8)
+    assert np.median(its) == 2
+
+
+def test_lhm_covariance_is_lazy_and_equals_eq18_at_the_solution() -> None:
+    rng = np.random.default_rng(22)
+    P, px, R, t = scene(rng, 10)
+    noisy = px + rng.normal(0.0, 0.5, px.shape)
+    res = lhm_pose(P, noisy, CAM, prior(rng, R, t))
+    assert callable(res.__dict__["_covariance"])  # not computed yet
+    c = prepare_correspondences(P, noisy, CAM, "test", 5)
+    A = reprojection_jacobian(pose_vector(res.R_c_t, res.t_c), c.points, CAM.f)
+    r = (c.uv - reprojection_uv(res.R_c_t, res.t_c, c.points, CAM.f)).reshape(-1)
+    expected = float(r @ r) / (2 * 10 - 6) * np.linalg.inv(A.T @ A)
+    cov = res.covariance
+    assert cov.shape == (6, 6)
+    np.testing.assert_allclose(cov, expected, rtol=1e-6, atol=1e-15)
+    assert res.covariance is cov  # computed once, then kept
+
+
+def test_pose_result_covariance_array_callable_or_none() -> None:
+    calls: list[int] = []
+
+    def cov() -> FloatArray:
+        calls.append(1)
+        return 2.0 * np.eye(6)
+
+    lazy = PoseResult(np.eye(3), np.zeros(3), 2, 0.3, cov, True, True, 6)
+    assert not calls
+    np.testing.assert_array_equal(lazy.covariance, 2.0 * np.eye(6))
+    np.testing.assert_array_equal(lazy.covariance, 2.0 * np.eye(6))
+    assert calls == [1]
+    for other in (pickle.loads(pickle.dumps(lazy)), copy.deepcopy(lazy), lazy.stale()):
+        np.testing.assert_array_equal(other.covariance, 2.0 * np.eye(6))
+    unread = PoseResult(np.eye(3), np.zeros(3), 2, 0.3, covariance=lambda: np.eye(6))
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(unread)).covariance, np.eye(6))
+    assert np.isnan(PoseResult(np.eye(3), np.zeros(3), 0, 0.0).covariance).all()
+    assert np.isnan(PoseResult(np.eye(3), np.zeros(3), 0, 0.0, None).covariance).all()
+    kw = PoseResult(np.eye(3), np.zeros(3), 0, 0.0, covariance=np.eye(6))
+    np.testing.assert_array_equal(kw.covariance, np.eye(6))
+    assert "covariance=array(" in repr(lazy)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        kw.covariance = np.zeros((6, 6))  # type: ignore[misc]
 
 
 def test_lhm_converges_from_any_yaw_offset() -> None:

@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any, NamedTuple
 
 import cv2
@@ -37,6 +38,7 @@ __all__ = [
     "initial_pose",
     "insufficient",
     "jacobian_at",
+    "ones_row",
     "pose_from_vector",
     "pose_vector",
     "prepare_correspondences",
@@ -60,6 +62,14 @@ _EYE2 = np.eye(2)
 _ONES3 = np.ones(3)
 _GENERIC_DIRECTION = np.array([0.5773502691896258, 0.6405126152203485, 0.5066618865936341])
 _GENERIC_DIRECTION /= np.linalg.norm(_GENERIC_DIRECTION)
+
+
+_ONES64 = np.ones(64)
+
+
+def ones_row(n: int) -> FloatArray:
+    """``np.ones(n)`` without the allocation for the usual few points (read-only use)."""
+    return _ONES64[:n] if n <= 64 else np.ones(n)
 
 
 class PoseInputError(ValueError):
@@ -122,8 +132,10 @@ def prepare_correspondences(
         raise PoseInputError(
             f"{method}: points_t and pixels need the same N; got {P.shape[0]} and {px.shape[0]}"
         )
-    flat = P.ravel()
-    if not math.isfinite(float(flat.dot(flat))):  # cheap test first; the slow one names rows
+    # Projections onto a generic direction: finite iff the points are (the cheap test first;
+    # the slow one names rows), and their sorted gaps screen for duplicates below.
+    proj = P.dot(_GENERIC_DIRECTION).tolist()
+    if not math.isfinite(sum(proj)):
         bad = np.flatnonzero(~np.isfinite(P).all(axis=1))
         raise PoseInputError(f"{method}: points_t has non-finite rows {bad.tolist()}: {P[bad]}")
     flat = px.ravel()
@@ -134,6 +146,7 @@ def prepare_correspondences(
         keep = ~np.isnan(px).any(axis=1)
         P = P[keep]
         px = px[keep]
+        proj = P.dot(_GENERIC_DIRECTION).tolist()
     n = P.shape[0]
     uv = px - np.array([camera.cx, camera.cy])
     if n < minimum or n < 3:
@@ -141,9 +154,8 @@ def prepare_correspondences(
         return Correspondences(P, uv, centroid, P - centroid, False)
     # Duplicates: two points within _DUPLICATE_M project onto a unit direction within it,
     # so only a small gap between sorted projections calls for the pairwise check.
-    proj = P.dot(_GENERIC_DIRECTION)
-    proj.sort()
-    if (proj[1:] - proj[:-1]).min() <= _DUPLICATE_M:
+    proj.sort()  # plain floats: cheaper than numpy's calls for a few points
+    if min(map(operator.sub, proj[1:], proj[:-1])) <= _DUPLICATE_M:
         diff = P[:, None, :] - P[None, :, :]
         d2 = (diff * diff).dot(_ONES3)
         d2.flat[:: n + 1] = np.inf
@@ -153,7 +165,8 @@ def prepare_correspondences(
                 f"{method}: duplicate model points: rows {min(i, j)} and {max(i, j)} "
                 f"(of the matched rows) are both at {P[i]}"
             )
-    centroid = P.sum(axis=0) / n
+    centroid = ones_row(n).dot(P)  # the mean (a dot is cheaper than a reduction)
+    centroid *= 1.0 / n
     Pc = P - centroid
     lam2, lam3 = _scatter_ratios(Pc.T.dot(Pc))
     if lam2 <= _RANK_TOL**2:
@@ -392,23 +405,30 @@ def weak_perspective_pose(
         The model centroid in the camera frame (so ``t_c = centroid_c - R_c_t @ centroid``).
     """
     _, Pinv = cv2.invert(Pc, flags=cv2.DECOMP_SVD)  # (3, N) pseudo-inverse
+    # Pinv maps a constant column to zero (the rows of Pc sum to zero), so the fit of B
+    # needs no mean subtraction: Pinv (w - mean) = Pinv w.
     R = np.empty((3, 3))
-    w = uv.copy()
-    s, mean = 1.0, w.sum(axis=0) / w.shape[0]
+    w = fitted = uv
+    s = 1.0
     for _ in range(steps):
-        mean = w.sum(axis=0) / w.shape[0]
-        sv, U, Vt = cv2.SVDecomp(Pinv.dot(w - mean))  # B^T (3, 2) = U S Vt
+        sv, U, Vt = cv2.SVDecomp(Pinv.dot(w))  # B^T (3, 2) = U S Vt
         ryz = U.dot(Vt).T  # rows r_y, r_z: the polar factor
         R[1:] = ryz
         (ay, by, cy), (az, bz, cz) = ryz.tolist()
-        R[0] = (by * cz - cy * bz, cy * az - ay * cz, ay * bz - by * az)  # r_y x r_z
-        s = float(sv.sum()) / 2.0
-        scale = 1.0 + Pc.dot(R[0]) * (s / f)
-        if not (s > 0.0 and (scale > 0.0).all()):
+        rx = (by * cz - cy * bz, cy * az - ay * cz, ay * bz - by * az)  # r_y x r_z
+        R[0] = rx
+        fitted = w
+        (s1,), (s2,) = sv.tolist()
+        s = 0.5 * (s1 + s2)
+        q = s / f
+        scale = Pc.dot(np.array((rx[0] * q, rx[1] * q, rx[2] * q)))
+        scale += 1.0
+        if not (s > 0.0 and min(scale.tolist()) > 0.0):
             break  # perspective correction out of its range: keep the last fit
         w = uv * scale[:, None]
+    mu, mv = (ones_row(fitted.shape[0]).dot(fitted) * (1.0 / fitted.shape[0])).tolist()
     x0 = f / s if s > 0.0 else f
-    return R, np.array([x0, mean[0] * x0 / f, mean[1] * x0 / f])
+    return R, np.array([x0, mu * x0 / f, mv * x0 / f])
 
 
 def covariance_from_jacobian(

@@ -20,9 +20,10 @@ one 9x9 product and one 3x3 SVD, with no per-point work.
 What this implementation adds to the paper, each documented where it lives:
 
 * OI converges globally but linearly. Once its step is below 0.01 rad (and from the start
-  when warm-started) the remaining steps are Gauss-Newton steps on the same E over SO(3)
-  (a 3x3 solve each); a step that does not contract hands back to OI. Same minimum, a few
-  iterations instead of tens.
+  when warm-started) the remaining steps are Newton steps on the same E over SO(3) (exact
+  Hessian, a 3x3 solve each: quadratic convergence, two steps from a warm start); a step
+  that does not contract, or a Hessian that is not positive definite, hands back to OI.
+  Same minimum, a few iterations instead of tens.
 * Cold start: the weak-perspective rotation refined by POS iterations
   (``vision.pose_common.weak_perspective_pose``).
 * Restarts: E has other local minima (with five or six points, or from a start half a turn
@@ -51,6 +52,7 @@ from vision.pose_common import (
     initial_pose,
     insufficient,
     jacobian_at,
+    ones_row,
     prepare_correspondences,
     weak_perspective_pose,
 )
@@ -62,13 +64,27 @@ LHM_MIN_POINTS = 5
 """Minimum number of matched points for LHM (thesis 2.11.2)."""
 
 _EYE3 = np.eye(3)
-# Below this rotation step (rad) the orthogonal iteration hands over to Gauss-Newton steps.
+# Below this rotation step (rad) the orthogonal iteration hands over to Newton steps.
 _NEWTON_SWITCH = 1e-2
 # vec([e_k]x R) = _SKEW[k] @ vec(R) (row-major vec): the tangent directions of SO(3) at R.
 _SKEW = np.stack([np.kron(np.cross(e, _EYE3).T, _EYE3) for e in _EYE3])  # (3, 9, 9)
-# [J^T; vec(R)^T] = (_JR vec(R)).reshape(4, 9)
-_JR = np.concatenate([_SKEW.reshape(27, 9), np.eye(9)])
+
+
+def _outer_maps() -> FloatArray:
+    """``vec(e_l e_k^T R) = M[3 l + k] @ vec(R)`` (9, 9, 9): the row k of R moved to row l.
+
+    So ``(H vec(R)) . vec(e_l e_k^T R) = (Q R^T)[l, k]`` with ``Q = mat(H vec(R))``.
+    """
+    M = np.zeros((9, 9, 9))
+    for l_, k, b in itertools.product(range(3), repeat=3):
+        M[3 * l_ + k, 3 * l_ + b, 3 * k + b] = 1.0
+    return M
+
+
+# [J^T; vec(R)^T; vec(e_l e_k^T R)^T for the 9 (l, k)] = (_JR vec(R)).reshape(13, 9)
+_JR = np.concatenate([_SKEW.reshape(27, 9), np.eye(9), _outer_maps().reshape(81, 9)])
 _SQRT_HALF = float(np.sqrt(0.5))
+_ZERO = 0.0
 _TRACE9 = np.eye(3).reshape(9)  # Vf @ _TRACE9 = trace of each h h^T = |h|^2
 
 
@@ -108,18 +124,17 @@ class _LhmSystem:
         Uf = (h[:, :, None] * h[:, None, :]).reshape(n, 9)
         Uf /= Uf.dot(_TRACE9)[:, None]
         np.subtract(_TRACE9, Uf, out=Uf)  # U_j = I - V_j
-        Z = np.empty((n, 13))
-        Z[:, :9] = (Pc[:, :, None] * Pc[:, None, :]).reshape(n, 9)
-        Z[:, 9:12] = Pc
-        Z[:, 12] = 1.0
-        Y = Uf.T.dot(Z)  # (9, 13): sum_j U_j[c, d] z_j[k]
+        UfT = Uf.T
+        # Y[(c, d), (a, b)] = sum_j U_j[c, d] Pc_j[a] Pc_j[b]
+        Y = UfT.dot((Pc[:, :, None] * Pc[:, None, :]).reshape(n, 9))
         # UP[e, (d, b)] = sum_j U_j[e, d] Pc_j[b] = -sum_j V_j[e, d] Pc_j[b] (sum Pc_j = 0)
-        UP = Y[:, 9:12].reshape(3, 9)
-        _, Tf = cv2.invert(Y[:, 12].reshape(3, 3), flags=cv2.DECOMP_CHOLESKY)  # (sum U_j)^-1
+        UP = UfT.dot(Pc).reshape(3, 9)
+        sum_u = ones_row(n).dot(Uf).reshape(3, 3)
+        _, Tf = cv2.invert(sum_u, flags=cv2.DECOMP_CHOLESKY)  # (sum U_j)^-1
         self.mQ = Tf.dot(UP)  # t'(R) = -mQ vec(R)
         self.UP = UP
         # KU[(c, a), (d, b)] = sum_j U_j[c, d] Pc_j[a] Pc_j[b]
-        KU = Y[:, :9].reshape(3, 3, 3, 3).transpose(0, 2, 1, 3).reshape(9, 9)
+        KU = Y.reshape(3, 3, 3, 3).transpose(0, 2, 1, 3).reshape(9, 9)
         self.KU = KU
         H = KU - UP.T.dot(self.mQ)  # sum_j K_j^T U_j K_j - VP^T Tf VP
         self.H = H
@@ -166,15 +181,45 @@ class _LhmSystem:
         """One orthogonal-iteration step (LHM): absolute orientation onto the sight lines."""
         return _nearest_rotation(self.G.dot(R.reshape(9)).reshape(3, 3))
 
-    def gn_step(self, R: FloatArray) -> tuple[FloatArray, float] | None:
-        """One Gauss-Newton step of E on SO(3), ``R <- exp([w]x) R``: (R, |w|) or None."""
-        JR = _JR.dot(R.reshape(9)).reshape(4, 9)  # [J^T; vec(R)^T], J = [vec([e_k]x R)]_k
-        NG = JR[:3].dot(self.H).dot(JR.T)  # [J^T H J | J^T H vec(R)] (3, 4)
-        ok, w = cv2.solve(NG[:, :3], NG[:, 3:], flags=cv2.DECOMP_CHOLESKY)  # w = -step
-        if not ok:
+    def newton_step(self, R: FloatArray) -> tuple[FloatArray, float] | None:
+        """One Newton step of E on SO(3), ``R <- exp([w]x) R``: (R, |w|), or None when the
+        Hessian is not positive definite (not near a minimum).
+
+        With ``r = vec(R)``, ``J = [vec([e_k]x R)]_k`` and ``Q = mat(H r)``, half the
+        gradient of ``E(exp([w]x) R)`` at ``w = 0`` is ``J^T H r`` and half its Hessian is
+        ``J^T H J + sym(Q R^T) - trace(Q R^T) I`` (from ``[a]x [b]x = b a^T - (a.b) I``).
+        The second term, dropped by Gauss-Newton, is what makes the convergence quadratic
+        when E is not zero at the minimum (noisy pixels). Plain floats for the 3x3 algebra.
+        """
+        JR = _JR.dot(R.reshape(9)).reshape(13, 9)  # [J^T; r^T; vec(e_l e_k^T R)^T]
+        # [J^T H J | J^T H r | -] and [r^T H J | E | vec(Q R^T)^T] (H is symmetric)
+        (n00, n01, n02, g0, *_), (_, n11, n12, g1, *_), (_, _, n22, g2, *_), QRt = (
+            JR[:4].dot(self.H).dot(JR.T).tolist()
+        )
+        a, b, c, d, e, f, g, h, i = QRt[4:]
+        tr = a + e + i
+        n00 += a - tr
+        n11 += e - tr
+        n22 += i - tr
+        n01 += 0.5 * (b + d)
+        n02 += 0.5 * (c + g)
+        n12 += 0.5 * (f + h)
+        # w = -N^-1 grad by the adjugate; Sylvester's criterion for N positive definite.
+        c00 = n11 * n22 - n12 * n12
+        c01 = n02 * n12 - n01 * n22
+        c02 = n01 * n12 - n02 * n11
+        det = n00 * c00 + n01 * c01 + n02 * c02
+        if not (n00 > 0.0 and n00 * n11 - n01 * n01 > 0.0 and det > 0.0):
             return None
-        dR_T, _ = cv2.Rodrigues(w)  # exp(-[w]x): transpose for exp([step]x)
-        return dR_T.T.dot(R), float(cv2.norm(w))
+        c11 = n00 * n22 - n02 * n02
+        c12 = n01 * n02 - n00 * n12
+        c22 = n00 * n11 - n01 * n01
+        k = -1.0 / det
+        w0 = (c00 * g0 + c01 * g1 + c02 * g2) * k
+        w1 = (c01 * g0 + c11 * g1 + c12 * g2) * k
+        w2 = (c02 * g0 + c12 * g1 + c22 * g2) * k
+        dR, _ = cv2.Rodrigues(np.array((w0, w1, w2)))  # exp([w]x)
+        return dR.dot(R), math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
 
 
 class _Solution:
@@ -186,7 +231,8 @@ class _Solution:
         self.R, self.t_c, self.E = R, t_c, math.inf
         self.pc = Pc.dot(R.T) + t_c  # centred model in C (the same points as the TRF model)
         x = self.pc[:, 0]
-        self.front = np.count_nonzero(x > 0.0) == x.shape[0]  # NaN counts as behind
+        # 0 < x_j for every point (plain floats: cheaper than numpy for a few); NaN is behind
+        self.front = all(map(_ZERO.__lt__, x.tolist()))
         self.converged = conv and self.front
         if self.front:
             self.k = f / x
@@ -209,22 +255,24 @@ def _minimise(
 
     Orthogonal iteration converges globally but only linearly; once its rotation step is
     below ``_NEWTON_SWITCH`` (or from the start when ``newton``: a warm start) the
-    remaining steps are Gauss-Newton steps on the same objective. A Gauss-Newton step that
-    does not contract (larger than the previous one), or a singular normal matrix, hands
-    back to orthogonal iteration. Converged: the rotation step (rad) is at most ``tol``, or
-    the next step predicted from the observed contraction ratio is. ``polish=False`` runs
-    the plain orthogonal iteration of the paper throughout.
+    remaining steps are Newton steps on the same objective. A Newton step that does not
+    contract (larger than the previous one), or a Hessian that is not positive definite,
+    hands back to orthogonal iteration. Converged: the rotation step (rad) is at most
+    ``tol``, or the next Newton step predicted by quadratic convergence from the last two,
+    ``step^3 / prev^2``, is. ``polish=False`` runs the plain orthogonal iteration of the
+    paper throughout.
     """
     newton = newton and polish
     prev = np.inf
     for it in range(1, max_iterations + 1):
         if newton:
-            out = system.gn_step(R)
+            out = system.newton_step(R)
             if out is None or out[1] > prev:
                 newton, prev = False, np.inf
                 continue
             R, step = out
-            if step <= tol or (prev < np.inf and step * step <= tol * prev):
+            # Quadratic convergence: the next step is about step * (step / prev)^2.
+            if step <= tol or (prev < np.inf and step * step * step <= tol * prev * prev):
                 return R, it, True
             prev = step
         else:
@@ -281,8 +329,8 @@ def lhm_pose(
         first, then the least object-space error E. With ``inf`` only a solution behind
         the camera triggers the restarts.
     polish : bool
-        Speed up the linear convergence of the orthogonal iteration with Gauss-Newton steps
-        on the same E (see the module docstring): the same minimum in a few iterations. A
+        Speed up the linear convergence of the orthogonal iteration with Newton steps on
+        the same E (see the module docstring): the same minimum in a few iterations. A
         warm start begins with them. False runs the paper's plain orthogonal iteration
         (it may need hundreds of iterations to reach ``tol``).
 
@@ -291,7 +339,8 @@ def lhm_pose(
     PoseResult
         ``R_c_t``, ``t_c`` (metres, CRF), iterations (summed over the starts), RMS
         reprojection residual (pixels, over the 2N coordinates) and the 6x6 covariance of
-        ``[x, y, z, psi, theta, phi]`` (``vision.pose_common``). ``converged`` is False when
+        ``[x, y, z, psi, theta, phi]`` (``vision.pose_common``; computed when
+        ``covariance`` is first read). ``converged`` is False when
         the iteration limit was hit or a point lies behind the camera (then the covariance is
         NaN). Coplanar model points are fine for LHM. With fewer than 5 points the previous
         estimate is returned flagged ``updated=False``.
@@ -338,7 +387,12 @@ def lhm_pose(
     t = best.t_c - R.dot(pbar)  # back from the centred model to the TRF origin
     if not best.front:
         return PoseResult(R, t, total, math.nan, np.full((6, 6), np.nan), True, False, n)
-    psi, theta, _ = euler_321(R)
-    A = jacobian_at(best.pc - t, best.uv_hat * (1.0 / f), best.k, psi, theta)
-    cov = covariance_from_jacobian(A, best.r_px, rWr=best.residual**2 * (2 * n))
-    return PoseResult(R, t, total, best.residual, cov, True, best.converged, n)
+
+    def covariance() -> FloatArray:
+        """Eq 18 at the solution and the covariance of X: computed when first read (a caller
+        that drops this estimate, e.g. for an outlier rematch, never pays for it)."""
+        psi, theta, _ = euler_321(R)
+        A = jacobian_at(best.pc - t, best.uv_hat * (1.0 / f), best.k, psi, theta)
+        return covariance_from_jacobian(A, best.r_px, rWr=best.residual**2 * (2 * n))
+
+    return PoseResult(R, t, total, best.residual, covariance, True, best.converged, n)
