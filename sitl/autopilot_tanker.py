@@ -112,7 +112,7 @@ class TankerAutopilot:
         Ah = A[np.ix_(_HELD, _HELD)]
         Bh = B[_HELD, :]
         C = np.zeros((3, n))
-        C[0, 0] = C[1, 6] = C[2, 9] = 1.0  # V, psi, z
+        C[np.arange(3), _INTEGRATED] = 1.0  # V, psi, z
         A_aug = np.zeros((n + 3, n + 3))
         A_aug[:n, :n] = Ah
         A_aug[n:, :n] = C
@@ -127,8 +127,9 @@ class TankerAutopilot:
         self._calls = 0
         self._last: dict[str, float] | None = None
         self._x0_l: list[float] = self.x0.tolist()
-        self._int_idx: list[int] = _INTEGRATED.tolist()
         self._integral_l: list[float] = [0.0, 0.0, 0.0]
+        self._x = np.zeros(self.K.shape[1])  # the gain product's operand and result buffers
+        self._u = np.zeros(self.K.shape[0])
         self._u_prev_l: list[float] = self.u0.tolist()
         self._lo_l: list[float] = self.lo.tolist()
         self._hi_l: list[float] = self.hi.tolist()
@@ -151,36 +152,41 @@ class TankerAutopilot:
         self._calls += 1
         if self._last is not None and (self._calls - 1) % self.config.update_every:
             return self._last
+        # 10- to 13-vectors: Python floats around the one gain product cost less than numpy;
+        # clipped with comparisons (cheaper than min/max)
         u_b, v_b, w_b = state.velocity_body_mps.tolist()
         V = math.sqrt(u_b * u_b + v_b * v_b + w_b * w_b)
-        x = (  # the _HELD states, V, alpha, beta from the inertial velocity
-            V,
-            math.atan2(w_b, u_b),
-            math.asin(max(-1.0, min(1.0, v_b / V))),
-            state.p_rps,
-            state.q_rps,
-            state.r_rps,
-            state.psi_rad,
-            state.theta_rad,
-            state.phi_rad,
-            float(state.position_ned_m[2]),
-        )
-        # 10- to 13-vectors: Python floats around the one gain product cost less than numpy
-        dx = [a - b for a, b in zip(x, self._x0_l, strict=True)]
-        dx[6] = (dx[6] + math.pi) % (2.0 * math.pi) - math.pi
+        s_beta = v_b / V
+        x0 = self._x0_l
+        dx = [  # the _HELD states minus trim, V, alpha, beta from the inertial velocity
+            V - x0[0],
+            math.atan2(w_b, u_b) - x0[1],
+            math.asin(1.0 if s_beta > 1.0 else (-1.0 if s_beta < -1.0 else s_beta)) - x0[2],
+            state.p_rps - x0[3],
+            state.q_rps - x0[4],
+            state.r_rps - x0[5],
+            (state.psi_rad - x0[6] + math.pi) % (2.0 * math.pi) - math.pi,
+            state.theta_rad - x0[7],
+            state.phi_rad - x0[8],
+            float(state.position_ned_m[2]) - x0[9],
+        ]
         dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
         self._t_prev = t
         integral = self._integral_l
         if dt > 0.0 and not self._saturated:
-            integral = [i + dx[k] * dt for i, k in zip(integral, self._int_idx, strict=True)]
+            i_v, i_psi, i_z = integral  # of the V, psi and z errors (_INTEGRATED)
+            integral = [i_v + dx[0] * dt, i_psi + dx[6] * dt, i_z + dx[9] * dt]
             self._integral_l = integral
-        u = (self.u0 - self.K @ np.array(dx + integral)).tolist()
-        u_lim = [min(max(v, lo), hi) for v, lo, hi in zip(u, self._lo_l, self._hi_l, strict=True)]
-        if dt > 0.0:
-            step = self.config.rate_per_s * dt
-            u_lim = [
-                min(max(v, c - step), c + step) for v, c in zip(u_lim, self._u_prev_l, strict=True)
-            ]
+        x_arr, u_arr = self._x, self._u
+        x_arr[:] = dx + integral
+        np.dot(self.K, x_arr, out=u_arr)
+        u = np.subtract(self.u0, u_arr, out=u_arr).tolist()
+        step = self.config.rate_per_s * dt if dt > 0.0 else math.inf
+        u_lim: list[float] = []
+        for v, lo, hi, c in zip(u, self._lo_l, self._hi_l, self._u_prev_l, strict=True):
+            v = hi if v > hi else (lo if v < lo else v)  # range, then rate limit
+            v_lo, v_hi = c - step, c + step
+            u_lim.append(v_hi if v > v_hi else (v_lo if v < v_lo else v))
         self._saturated = u_lim != u
         self._u_prev_l = u_lim
         self._last = dict(zip(self.control_names, u_lim, strict=True))

@@ -116,6 +116,16 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
+def _clip(x: float, limit: float) -> float:
+    """``x`` clipped to ``[-limit, limit]`` (``limit >= 0``), by comparisons."""
+    return limit if x > limit else (-limit if x < -limit else x)
+
+
+def _lag_step(a: float, c: float, k: float) -> float:
+    """A first-order lag's output ``a`` after a step towards its input ``c`` (factor ``k``)."""
+    return a + (c - a) * k
+
+
 @dataclass(frozen=True)
 class Mixer:
     """Virtual control inputs of the design and their mixing onto the aircraft's controls.
@@ -612,24 +622,18 @@ def design_guided(
 
 @dataclass
 class _Target:
-    """A target extrapolated from ``t0``: position, velocity, acceleration (ERF).
+    """A target extrapolated from ``t0``: position, velocity, acceleration (ERF, Python floats).
 
-    ``dp``/``dv`` are the jump from the previous target at ``t0``; they fade out with time
-    constant ``tau`` (position and velocity kept consistent: the position carries the
-    time derivative of the fading position offset ``(dp + (dv + dp / tau) dt) exp(-dt / tau)``,
-    a critically damped blend that starts at the old target's position and velocity).
+    ``dp`` is the jump from the previous target at ``t0``; it is added to the extrapolated
+    position and fades out with time constant ``tau`` (``dp exp(-(t - t0) / tau)``).
     """
 
     t0: float
-    p: FloatArray
-    v: FloatArray
-    a: FloatArray
-    dp: FloatArray = field(default_factory=lambda: np.zeros(3))
+    p: list[float]
+    v: list[float]
+    a: list[float]
+    dp: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     tau: float = 0.0
-    _lists: tuple[list[float], ...] = field(init=False, repr=False, default=())
-
-    def __post_init__(self) -> None:
-        self._lists = (self.p.tolist(), self.v.tolist(), self.a.tolist(), self.dp.tolist())
 
     def at(self, t: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         p, v, a = self.at_list(t)
@@ -638,14 +642,15 @@ class _Target:
     def at_list(self, t: float) -> tuple[list[float], list[float], list[float]]:
         """:meth:`at` as Python floats (the per-update path: 3-vectors cost less so)."""
         dt = t - self.t0
-        p0, v0, a0, dp = self._lists
-        v = [vi + ai * dt for vi, ai in zip(v0, a0, strict=True)]
+        (px, py, pz), (vx, vy, vz), (ax, ay, az) = self.p, self.v, self.a
+        dx, dy, dz = self.dp
+        wx, wy, wz = vx + ax * dt, vy + ay * dt, vz + az * dt
         h = 0.5 * dt
-        p = [pi + (vi + wi) * h for pi, vi, wi in zip(p0, v0, v, strict=True)]
+        px, py, pz = px + (vx + wx) * h, py + (vy + wy) * h, pz + (vz + wz) * h
         if self.tau > 0.0 and dt >= 0.0:
             f = math.exp(-dt / self.tau)
-            p = [pi + di * f for pi, di in zip(p, dp, strict=True)]
-        return p, v, list(a0)
+            px, py, pz = px + dx * f, py + dy * f, pz + dz * f
+        return [px, py, pz], [wx, wy, wz], [ax, ay, az]
 
 
 class UavGuidedAutopilot:
@@ -727,11 +732,19 @@ class UavGuidedAutopilot:
         K_ref = np.hstack([K[:, :9], K_c + K_a])  # acts on [dx_ff; u_ff]
         self._K_y = np.hstack([K[:, :15], K_c, K_a, -K_ref @ self._F_va])
         self._w0 = -(K_c + K_a) @ model.u0 - K_ref @ np.asarray(self._ff0)
+        self._y = np.zeros(self._K_y.shape[1])  # the product's operand and result buffers
+        self._w = np.zeros(m)
+        # Mixing rows on z = [u; max(u, 0); 0]: (control, base, col1, coef1, col2, coef2,
+        # further (col, coef) terms), the nonzero terms of [L - N, P + N] in column order,
+        # padded to two with the zero at the end of z.
         mix = np.hstack([self._mix_a, self._mix_b])  # on [u; max(u, 0)]
-        self._mix_rows = [
-            (name, b, [(c, k) for c, k in enumerate(row) if k != 0.0])
-            for name, b, row in zip(names, base.tolist(), mix.tolist(), strict=True)
-        ]
+        pad = [(2 * m, 0.0)] * 2
+        self._mix_rows: list[tuple[str, float, int, float, int, float, list[tuple[int, float]]]]
+        self._mix_rows = []
+        for name, b, row in zip(names, base.tolist(), mix.tolist(), strict=True):
+            terms = [(c, k) for c, k in enumerate(row) if k != 0.0]
+            (c1, k1), (c2, k2) = (terms + pad)[:2]
+            self._mix_rows.append((name, b, c1, k1, c2, k2, terms[2:]))
 
     @property
     def saturated(self) -> np.ndarray:
@@ -762,36 +775,37 @@ class UavGuidedAutopilot:
                 "still holding formation" if self.timed_out else "keeping the previous target",
             )
             return False
-        p_old: FloatArray | None = None
+        # 3-vectors as Python floats (a setpoint arrives every 12 world steps)
+        p_old: list[float] | None = None
         if self.timed_out and self._rel_hold is not None:
             # leaving the formation hold: fade in from the hold target, not the stale one
             held = self.target_at(sp.time_s)
             if held is not None:
-                p_old = held[0]
+                p_old = held[0].tolist()
         elif self._target is not None:
-            p_old = np.array(self._target.at_list(sp.time_s)[0])
+            p_old = self._target.at_list(sp.time_s)[0]
         if sp.type_mask & 0x1FF == 0:  # position, velocity and acceleration all used
-            p, v, a = sp.position_e.copy(), sp.velocity_e.copy(), sp.acceleration_e.copy()
+            p, v, a = sp.position_e.tolist(), sp.velocity_e.tolist(), sp.acceleration_e.tolist()
         else:
             if p_old is not None:
-                p_prev = p_old
+                p_prev: FloatArray | list[float] = p_old
             else:
                 rel = self._rel_hold if self._rel_hold is not None else 0.0
                 p_prev = tanker.position_e + rel
-            p = np.where(sp.uses_position, sp.position_e, p_prev)
-            v = np.where(sp.uses_velocity, sp.velocity_e, tanker.velocity_e)
-            a = np.where(sp.uses_acceleration, sp.acceleration_e, 0.0)
+            p = np.where(sp.uses_position, sp.position_e, p_prev).tolist()
+            v = np.where(sp.uses_velocity, sp.velocity_e, tanker.velocity_e).tolist()
+            a = np.where(sp.uses_acceleration, sp.acceleration_e, 0.0).tolist()
         tau = self.config.smoothing_s
         if p_old is not None and tau > 0.0:
             d0 = self.config.smoothing_min_m
-            dp = p_old - p
+            dp = [p_old[0] - p[0], p_old[1] - p[1], p_old[2] - p[2]]
             if d0 > 0.0:  # small jumps at once, large ones with the full time constant
-                # |dp| as numpy's norm computes it (sqrt of the dot product), without its cost
-                tau *= min(1.0, max(0.0, math.sqrt(float(dp @ dp)) / d0 - 1.0))
+                norm = math.sqrt(dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2])
+                tau *= min(1.0, max(0.0, norm / d0 - 1.0))
             self._target = _Target(sp.time_s, p, v, a, dp, tau)
         else:
             self._target = _Target(sp.time_s, p, v, a)
-        self._rel_hold = p - tanker.position_e
+        self._rel_hold = np.subtract(p, tanker.position_e)
         self._t_last_sp = sp.time_s
         if self.timed_out:
             log.info(
@@ -875,68 +889,57 @@ class UavGuidedAutopilot:
         self._calls += 1
         if self._last is not None and (self._calls - 1) % self.config.update_every:
             return self._last
+        # The vectors here have 3 to 36 entries: Python floats around the one gain product
+        # cost a fraction of numpy's per-call overhead. The 3-vectors are written out per
+        # axis (a comprehension is a function call in Python 3.11, several times the cost
+        # of its three additions) and clipped with comparisons (cheaper than min/max).
         cfg = self.config
         u_b, v_b, w_b = state.velocity_body_mps.tolist()
         if cfg.inertial_velocity:
             V = math.sqrt(u_b * u_b + v_b * v_b + w_b * w_b)
-            vab = (V, math.atan2(w_b, u_b), math.asin(max(-1.0, min(1.0, v_b / max(V, 1e-9)))))
+            alpha = math.atan2(w_b, u_b)
+            beta = math.asin(_clip(v_b / (V if V > 1e-9 else 1e-9), 1.0))
         else:
-            vab = (state.V_mps, state.alpha_rad, state.beta_rad)
-        x0 = self._x0
-        # y[:9] = x - x0 (psi wrapped to (-pi, pi]); the feed-forward offsets are in K_y
-        y = [
-            vab[0] - x0[0],
-            vab[1] - x0[1],
-            vab[2] - x0[2],
-            state.p_rps - x0[3],
-            state.q_rps - x0[4],
-            state.r_rps - x0[5],
-            (state.psi_rad - self._psi0 + math.pi) % (2.0 * math.pi) - math.pi,
-            state.theta_rad - x0[7],
-            state.phi_rad - x0[8],
-        ]
+            V, alpha, beta = state.V_mps, state.alpha_rad, state.beta_rad
         p_e = state.position_ned_m
         dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
         self._t_prev = t
-        p_t, v_t, a_t = self._current_target(t, p_e)
+        (tx, ty, tz), (tvx, tvy, tvz), (tax, tay, taz) = self._current_target(t, p_e)
         dv_max, a_max = cfg.max_velocity_error_mps, cfg.max_accel_mps2
         if dv_max > 0.0:  # velocity leash: the reference velocity within dv_max of the UAV's
-            v_uav = state.velocity_ned_mps.tolist()
-            v_t = [
-                u + (dv_max if d > dv_max else (-dv_max if d < -dv_max else d))
-                for u, d in ((u, w - u) for u, w in zip(v_uav, v_t, strict=True))
-            ]
+            vx, vy, vz = state.velocity_ned_mps.tolist()
+            tvx = vx + _clip(tvx - vx, dv_max)
+            tvy = vy + _clip(tvy - vy, dv_max)
+            tvz = vz + _clip(tvz - vz, dv_max)
         if a_max > 0.0:
-            a_t = [a_max if a > a_max else (-a_max if a < -a_max else a) for a in a_t]
-        # The vectors here have 3 to 36 entries: Python floats around the one gain product
-        # cost a fraction of numpy's per-call overhead (and comparisons less than min/max).
+            tax, tay, taz = _clip(tax, a_max), _clip(tay, a_max), _clip(taz, a_max)
         R = self._R_p_e
         if R is None:
-            e_raw = [a - b for a, b in zip(p_e.tolist(), p_t, strict=True)]
+            px, py, pz = p_e.tolist()
+            ex, ey, ez = px - tx, py - ty, pz - tz
         else:
-            e_raw = (R @ (p_e - np.array(p_t))).tolist()
+            ex, ey, ez = (R @ (p_e - np.array([tx, ty, tz]))).tolist()
         e_max = cfg.max_error_m
-        e_p = [e_max if e > e_max else (-e_max if e < -e_max else e) for e in e_raw]
-        g_b = self._gust
+        ex, ey, ez = _clip(ex, e_max), _clip(ey, e_max), _clip(ez, e_max)
+        gx, gy, gz = self._gust
         if self._use_gust:  # wind = inertial - air-relative velocity, body axes (air data)
             Va, ca, sa = state.V_mps, math.cos(state.alpha_rad), math.sin(state.alpha_rad)
             cb, sb = math.cos(state.beta_rad), math.sin(state.beta_rad)
-            w_now = (u_b - Va * ca * cb, v_b - Va * sb, w_b - Va * sa * cb)
             tau = cfg.gust_filter_s
             k_f = 1.0 if tau <= 0.0 or self._t_prev_g is None else 1.0 - math.exp(-dt / tau)
             self._t_prev_g = t
             g_max = cfg.gust_max_mps
-            g_b = [g + (w - g) * k_f for g, w in zip(g_b, w_now, strict=True)]
-            g_b = [g_max if g > g_max else (-g_max if g < -g_max else g) for g in g_b]
-            self._gust = g_b
-        integral = self._integral
+            gx = _clip(gx + (u_b - Va * ca * cb - gx) * k_f, g_max)
+            gy = _clip(gy + (v_b - Va * sb - gy) * k_f, g_max)
+            gz = _clip(gz + (w_b - Va * sa * cb - gz) * k_f, g_max)
+            self._gust = [gx, gy, gz]
+        ix, iy, iz = self._integral
         if dt > 0.0 and not self._any_saturated:
             i_max, band = cfg.max_integral_ms, cfg.integral_band_m
-            integral = [
-                i + (e * dt if abs(e) < band else 0.0) for i, e in zip(integral, e_p, strict=True)
-            ]
-            integral = [i_max if i > i_max else (-i_max if i < -i_max else i) for i in integral]
-            self._integral = integral
+            ix = _clip(ix + (ex * dt if abs(ex) < band else 0.0), i_max)
+            iy = _clip(iy + (ey * dt if abs(ey) < band else 0.0), i_max)
+            iz = _clip(iz + (ez * dt if abs(ez) < band else 0.0), i_max)
+            self._integral = [ix, iy, iz]
         u_prev, u_act = self._u_prev, self._u_act
         if dt > 0.0:  # actuator outputs behind the commands held since the last update
             decay = self._decay.get(dt)
@@ -944,33 +947,70 @@ class UavGuidedAutopilot:
                 if len(self._decay) > 64:
                     self._decay.clear()
                 decay = self._decay[dt] = (1.0 - np.exp(-dt / self._lag)).tolist()
-            u_act = [a + (c - a) * k for a, c, k in zip(u_act, u_prev, decay, strict=True)]
+            u_act = list(map(_lag_step, u_act, u_prev, decay))
             self._u_act = u_act
-        y += e_p + integral + u_prev + u_act + v_t + a_t + g_b
-        w = (self._K_y @ np.array(y) + self._w0).tolist()  # minus the commanded rates
+        x0 = self._x0
+        y = [  # x - x0 (psi wrapped to (-pi, pi]; the feed-forward offsets are in K_y), ...
+            V - x0[0],
+            alpha - x0[1],
+            beta - x0[2],
+            state.p_rps - x0[3],
+            state.q_rps - x0[4],
+            state.r_rps - x0[5],
+            (state.psi_rad - self._psi0 + math.pi) % (2.0 * math.pi) - math.pi,
+            state.theta_rad - x0[7],
+            state.phi_rad - x0[8],
+            ex,  # ... e_P, int e_P, delta_c, delta_a, v, a, w
+            ey,
+            ez,
+            ix,
+            iy,
+            iz,
+            *u_prev,
+            *u_act,
+            tvx,
+            tvy,
+            tvz,
+            tax,
+            tay,
+            taz,
+            gx,
+            gy,
+            gz,
+        ]
+        # minus the commanded rates (into preallocated arrays: filling one from a list costs a
+        # third of building a new one)
+        y_arr, w_arr = self._y, self._w
+        y_arr[:] = y
+        np.dot(self._K_y, y_arr, out=w_arr)
+        w = np.add(w_arr, self._w0, out=w_arr).tolist()
         u_lim: list[float] = []
+        u_pos: list[float] = []  # max(u, 0)
         saturated: list[bool] = []
         for wi, rate, lo, hi, c in zip(
             w, self._rate, self._u_min, self._u_max, u_prev, strict=True
         ):
-            # rate, then position limit (comparisons: cheaper than min/max calls here)
+            # rate, then position limit
             wl = -wi
-            wl = rate if wl > rate else (-rate if wl < -rate else wl)
-            u = c + wl * dt
+            wr = rate if wl > rate else (-rate if wl < -rate else wl)
+            u = c + wr * dt
             ul = hi if u > hi else (lo if u < lo else u)
             u_lim.append(ul)
-            saturated.append(wl != -wi or ul != u)
+            u_pos.append(ul if ul > 0.0 else 0.0)
+            saturated.append(wr != wl or ul != u)
         self._saturated = saturated
-        self._any_saturated = any(saturated)
+        self._any_saturated = True in saturated
         self._u_prev = u_lim
         # raw = base + L u + P max(u, 0) + N max(-u, 0) = base + (L - N) u + (P + N) max(u, 0),
-        # summed over the one or two nonzero terms of each control's row
-        z = u_lim + [u if u > 0.0 else 0.0 for u in u_lim]
+        # summed over the nonzero terms of each control's row
+        z = u_lim + u_pos
+        z.append(0.0)
         last: dict[str, float] = {}
-        for name, base, terms in self._mix_rows:
-            acc = 0.0
-            for col, coef in terms:
-                acc += coef * z[col]
+        for name, base, c1, k1, c2, k2, more in self._mix_rows:
+            acc = k1 * z[c1] + k2 * z[c2]
+            if more:
+                for col, coef in more:
+                    acc += coef * z[col]
             last[name] = base + acc
         self._last = last
         return last

@@ -22,6 +22,7 @@ limits defined in the aircraft XML; the actuator outputs are ``AircraftState.eff
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -249,7 +250,7 @@ _STATE_PROPS = (
     ("simulation/sim-time-sec", 1.0),  # 33
     ("atmosphere/rho-slugs_ft3", SLUG_KG / FT_M**3),  # 34
 )
-_STATE_SCALE = np.array([s for _, s in _STATE_PROPS])
+_STATE_SCALE = tuple(s for _, s in _STATE_PROPS)
 _GET_DOUBLE = jsbsim.FGPropertyNode.get_double_value  # unbound: map() over the state nodes
 _N_STATE = len(_STATE_PROPS)
 
@@ -446,14 +447,28 @@ class Aircraft:
 
     def state(self) -> AircraftState:
         """Snapshot of the current state in SI units and E (see :class:`AircraftState`)."""
+        # Python floats and one array, whose slices are the vector fields: in the 120 Hz loop,
+        # between the JSBSim runs, every numpy call costs microseconds (a cold cache).
         values = list(map(_GET_DOUBLE, self._read_nodes))  # ~2x a Python loop over nodes
-        arr = np.array(values[:_N_STATE]) * _STATE_SCALE
-        raw = arr.tolist()
+        raw = list(map(operator.mul, values, _STATE_SCALE))  # the _STATE_PROPS, SI
         mass = raw[29]
         lat, lon, h = raw[9], raw[10], raw[11]
         o = self.origin
         m0h, n0h = o.m0 + h, o.n0 + h
-        pos = np.array([(lat - o.lat_rad) * m0h, (lon - o.lon_rad) * n0h * o.cos_lat, o.alt_m - h])
+        vectors = np.array(
+            [
+                (lat - o.lat_rad) * m0h,
+                (lon - o.lon_rad) * n0h * o.cos_lat,
+                o.alt_m - h,
+                *raw[12:27],  # NED velocity, body velocity, accelerations, wind
+                raw[30] / mass,  # specific force
+                raw[31] / mass,
+                raw[32] / mass,
+            ]
+        )
+        pos, v_ned, v_body = vectors[0:3], vectors[3:6], vectors[6:9]
+        accel, angular_accel, wind = vectors[9:12], vectors[12:15], vectors[15:18]
+        specific_force = vectors[18:21]
         return AircraftState(
             self.name,
             raw[33],
@@ -467,12 +482,12 @@ class Aircraft:
             raw[7],
             raw[8],
             pos,
-            arr[12:15],
-            arr[15:18],
-            arr[18:21],
-            arr[30:33] / mass,
-            arr[21:24],
-            arr[24:27],
+            v_ned,
+            v_body,
+            accel,
+            specific_force,
+            angular_accel,
+            wind,
             raw[27],
             raw[28],
             h,

@@ -31,6 +31,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from itertools import compress
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -167,6 +168,22 @@ class TankerPose:
         p = np.atleast_2d(np.asarray(points_e, dtype=np.float64))
         return np.asarray((p - self.position_e) @ self.R_e_t, dtype=np.float64)
 
+    def point_to_body(self, point_e: list[float]) -> tuple[float, float, float]:
+        """One ERF point (3 floats) in TRF coordinates: :meth:`to_body` in Python floats.
+
+        ``R_e_t^T (p - p_T)`` as the three elementary rotations of
+        :func:`vision.geometry.rotation_from_euler` undone in turn (yaw, pitch, roll); it
+        equals :meth:`to_body` up to rounding.
+        """
+        tx, ty, tz = self.position_e.tolist()
+        dx, dy, dz = point_e[0] - tx, point_e[1] - ty, point_e[2] - tz
+        c, s = math.cos(self.psi), math.sin(self.psi)
+        dx, dy = c * dx + s * dy, c * dy - s * dx
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        dx, dz = c * dx - s * dz, s * dx + c * dz
+        c, s = math.cos(self.phi), math.sin(self.phi)
+        return dx, c * dy + s * dz, c * dz - s * dy
+
 
 @dataclass(frozen=True)
 class SetpointLimits:
@@ -240,31 +257,32 @@ def validate_setpoint(sp: Setpoint, tanker: TankerPose, limits: SetpointLimits) 
         return Refusal(RefusalReason.BAD_TYPE_MASK, f"type_mask {m} asks for force (bit 9)")
     if (m & 0x1FF) == 0x1FF:  # position, velocity and acceleration all ignored
         return Refusal(RefusalReason.BAD_TYPE_MASK, f"type_mask {m} ignores every field")
-    # 3-vectors: Python floats cost a fraction of numpy's small-array calls here
-    up, uv, ua = (_USED[(m >> shift) & 7] for shift in (0, 3, 6))
+    # 3-vectors: Python floats cost a fraction of numpy's small-array calls here, and the
+    # used components are picked by itertools.compress (no generator frames)
+    up, uv, ua = _USED[m & 7], _USED[(m >> 3) & 7], _USED[(m >> 6) & 7]
     pos, vel, acc = sp.position_e.tolist(), sp.velocity_e.tolist(), sp.acceleration_e.tolist()
     for name, vec, used in (
         ("position_e", pos, up),
         ("velocity_e", vel, uv),
         ("acceleration_e", acc, ua),
     ):
-        if not all(math.isfinite(x) for x, u in zip(vec, used, strict=True) if u):
+        if not all(map(math.isfinite, compress(vec, used))):
             return Refusal(RefusalReason.NON_FINITE, f"{name} = {vec} is not finite")
     tp, tv = tanker.position_e.tolist(), tanker.velocity_e.tolist()
-    dist = math.sqrt(sum((x - y) ** 2 for x, y, u in zip(pos, tp, up, strict=True) if u))
+    dist = math.dist(list(compress(pos, up)), list(compress(tp, up)))
     if dist > limits.max_range_m:
         return Refusal(
             RefusalReason.POSITION_OUT_OF_RANGE,
             f"position_e = {pos} is {dist:.1f} m from the tanker (limit {limits.max_range_m:g} m)",
         )
-    speed = math.sqrt(sum((x - y) ** 2 for x, y, u in zip(vel, tv, uv, strict=True) if u))
+    speed = math.dist(list(compress(vel, uv)), list(compress(tv, uv)))
     if speed > limits.max_relative_speed_mps:
         return Refusal(
             RefusalReason.VELOCITY_OUT_OF_RANGE,
             f"velocity_e = {vel} differs from the tanker's by "
             f"{speed:.2f} m/s (limit {limits.max_relative_speed_mps:g} m/s)",
         )
-    acc_norm = math.sqrt(sum(x * x for x, u in zip(acc, ua, strict=True) if u))
+    acc_norm = math.hypot(*compress(acc, ua))
     if acc_norm > limits.max_acceleration_mps2:
         return Refusal(
             RefusalReason.ACCELERATION_OUT_OF_RANGE,
@@ -272,12 +290,12 @@ def validate_setpoint(sp: Setpoint, tanker: TankerPose, limits: SetpointLimits) 
             f"{acc_norm:.2f} m/s^2 (limit {limits.max_acceleration_mps2:g} m/s^2)",
         )
     if all(up):
-        p_t = tanker.R_e_t.T @ (sp.position_e - tanker.position_e)  # = to_body, one point
-        lo, hi = limits.keep_out_min_t.tolist(), limits.keep_out_max_t.tolist()
-        if all(a < x < b for a, x, b in zip(lo, p_t.tolist(), hi, strict=True)):
+        x, y, z = tanker.point_to_body(pos)
+        (x0, y0, z0), (x1, y1, z1) = limits.keep_out_min_t.tolist(), limits.keep_out_max_t.tolist()
+        if x0 < x < x1 and y0 < y < y1 and z0 < z < z1:
             return Refusal(
                 RefusalReason.INSIDE_TANKER,
-                f"position_e = {sp.position_e.tolist()} is at {np.round(p_t, 2).tolist()} m in "
+                f"position_e = {pos} is at {[round(x, 2), round(y, 2), round(z, 2)]} m in "
                 "the tanker body frame, inside the keep-out box",
             )
     return None

@@ -5,6 +5,7 @@ Short closed-loop runs (a few simulated seconds) at the refueling trim, Mach 0.6
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -351,6 +352,30 @@ def test_folded_gain_equals_the_explicit_law(formation: Formation) -> None:
     z = np.concatenate([dx - ff[:9], e, integ, c - u_ref, act - u_ref])
     y = np.concatenate([dx, e, integ, c, act, v, a, g])
     np.testing.assert_allclose(ap._K_y @ y + ap._w0, d.K @ z, rtol=1e-9, atol=1e-9)
+
+
+def test_update_mixes_as_the_mixer(formation: Formation) -> None:
+    """The per-update mixing (two terms per control, more through the general path) gives
+    Mixer.controls of the virtual inputs, for the ICE-101 mixer and one with a control
+    driven by three terms."""
+    f = formation
+    three = dataclasses.replace(
+        ICE101_MIXER,
+        linear={**ICE101_MIXER.linear, "pitch_flap": (("pf", 1.0), ("tee_r", 0.5))},
+    )
+    for mixer in (ICE101_MIXER, three):
+        ap = UavGuidedAutopilot(
+            dataclasses.replace(f.ap.design, mixer=mixer), f.ap.config, f.tanker
+        )
+        ap.submit(Setpoint(0.0, f.nominal(0.0) + np.array([0.3, -0.2, 0.4]), f.v))
+        st = f.ac.state()
+        for k in range(3):  # the law runs at 0 and 2/120 s: the deflections move off trim
+            out = ap.update(k / 120.0, st)
+        expected = mixer.controls(ap.last_input, f.ap.design.model.trim_controls)
+        assert np.any(ap.last_input != 0.0)
+        assert out.keys() == expected.keys()
+        for name, value in expected.items():
+            assert out[name] == pytest.approx(value, abs=1e-15), name
 
 
 def test_gust_feedforward_keeps_air_relative_angles_at_trim(formation: Formation) -> None:
