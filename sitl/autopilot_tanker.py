@@ -22,13 +22,15 @@ frozen while a command saturates.
 from __future__ import annotations
 
 import math
+import operator
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from sitl.fdm import Aircraft, TrimResult
 from sitl.lqr import linearize_aircraft, lqr
-from sitl.state import AircraftState
+from sitl.state import AircraftState, FlightState
 from vision.geometry import FloatArray
 
 __all__ = ["TankerConfig", "TankerAutopilot", "tanker_autopilot_for"]
@@ -129,7 +131,10 @@ class TankerAutopilot:
         self._x0_l: list[float] = self.x0.tolist()
         self._integral_l: list[float] = [0.0, 0.0, 0.0]
         self._x = np.zeros(self.K.shape[1])  # the gain product's operand and result buffers
+        self._x_buf = self._x.data  # the same memory, as the buffer struct packs into
+        self._pack_x = struct.Struct(f"={self._x.size}d").pack_into
         self._u = np.zeros(self.K.shape[0])
+        self._u0_l: list[float] = self.u0.tolist()
         self._u_prev_l: list[float] = self.u0.tolist()
         self._lo_l: list[float] = self.lo.tolist()
         self._hi_l: list[float] = self.hi.tolist()
@@ -149,12 +154,16 @@ class TankerAutopilot:
 
     def update(self, t: float, state: AircraftState) -> dict[str, float]:
         """Normalized commands for the KC-135 at time ``t`` (s) and ``state``."""
+        return self.update_flight(t, state.flight_state())
+
+    def update_flight(self, t: float, flight: FlightState) -> dict[str, float]:
+        """:meth:`update` on the flight variables alone (``Aircraft.flight_state()``)."""
         self._calls += 1
         if self._last is not None and (self._calls - 1) % self.config.update_every:
             return self._last
         # 10- to 13-vectors: Python floats around the one gain product cost less than numpy;
         # clipped with comparisons (cheaper than min/max)
-        u_b, v_b, w_b = state.velocity_body_mps.tolist()
+        _, _, _, p, q, r, psi, theta, phi, _, _, z, _, _, _, u_b, v_b, w_b = flight
         V = math.sqrt(u_b * u_b + v_b * v_b + w_b * w_b)
         s_beta = v_b / V
         x0 = self._x0_l
@@ -162,13 +171,13 @@ class TankerAutopilot:
             V - x0[0],
             math.atan2(w_b, u_b) - x0[1],
             math.asin(1.0 if s_beta > 1.0 else (-1.0 if s_beta < -1.0 else s_beta)) - x0[2],
-            state.p_rps - x0[3],
-            state.q_rps - x0[4],
-            state.r_rps - x0[5],
-            (state.psi_rad - x0[6] + math.pi) % (2.0 * math.pi) - math.pi,
-            state.theta_rad - x0[7],
-            state.phi_rad - x0[8],
-            float(state.position_ned_m[2]) - x0[9],
+            p - x0[3],
+            q - x0[4],
+            r - x0[5],
+            (psi - x0[6] + math.pi) % (2.0 * math.pi) - math.pi,
+            theta - x0[7],
+            phi - x0[8],
+            z - x0[9],
         ]
         dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
         self._t_prev = t
@@ -177,10 +186,11 @@ class TankerAutopilot:
             i_v, i_psi, i_z = integral  # of the V, psi and z errors (_INTEGRATED)
             integral = [i_v + dx[0] * dt, i_psi + dx[6] * dt, i_z + dx[9] * dt]
             self._integral_l = integral
-        x_arr, u_arr = self._x, self._u
-        x_arr[:] = dx + integral
-        np.dot(self.K, x_arr, out=u_arr)
-        u = np.subtract(self.u0, u_arr, out=u_arr).tolist()
+        # the gain product's operand packed straight into its preallocated array (under half
+        # the cost of filling it from a list); u = u0 - K x subtracted in Python floats
+        self._pack_x(self._x_buf, 0, *dx, *integral)
+        kx = np.dot(self.K, self._x, out=self._u).tolist()
+        u = list(map(operator.sub, self._u0_l, kx))
         step = self.config.rate_per_s * dt if dt > 0.0 else math.inf
         u_lim: list[float] = []
         for v, lo, hi, c in zip(u, self._lo_l, self._hi_l, self._u_prev_l, strict=True):

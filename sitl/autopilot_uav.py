@@ -82,6 +82,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -98,7 +99,7 @@ from sitl.setpoints import (
     TankerPose,
     validate_setpoint,
 )
-from sitl.state import AircraftState
+from sitl.state import AircraftState, FlightState
 from vision.geometry import FloatArray, rotation_z
 
 __all__ = [
@@ -732,7 +733,13 @@ class UavGuidedAutopilot:
         K_ref = np.hstack([K[:, :9], K_c + K_a])  # acts on [dx_ff; u_ff]
         self._K_y = np.hstack([K[:, :15], K_c, K_a, -K_ref @ self._F_va])
         self._w0 = -(K_c + K_a) @ model.u0 - K_ref @ np.asarray(self._ff0)
+        # per virtual input: (w0, rate limit, lower, upper position limit)
+        self._limits = list(
+            zip(self._w0.tolist(), self._rate, self._u_min, self._u_max, strict=True)
+        )
         self._y = np.zeros(self._K_y.shape[1])  # the product's operand and result buffers
+        self._y_buf = self._y.data  # the same memory, as the buffer struct packs into
+        self._pack_y = struct.Struct(f"={self._y.size}d").pack_into
         self._w = np.zeros(m)
         # Mixing rows on z = [u; max(u, 0); 0]: (control, base, col1, coef1, col2, coef2,
         # further (col, coef) terms), the nonzero terms of [L - N, P + N] in column order,
@@ -827,8 +834,9 @@ class UavGuidedAutopilot:
         return None if self._target is None else self._target.at(t)
 
     def _current_target(
-        self, t: float, p_e: FloatArray
+        self, t: float, px: float, py: float, pz: float
     ) -> tuple[list[float], list[float], list[float]]:
+        """The target at ``t`` as Python floats, the UAV at ``(px, py, pz)`` (ERF, m)."""
         target = self._target
         silent = self._t_last_sp is None or t - self._t_last_sp > self.config.timeout_s
         if not (silent or self.timed_out) and target is not None:
@@ -845,7 +853,7 @@ class UavGuidedAutopilot:
                 # oscillation in light turbulence (the whole-loop link-loss test).
                 self._rel_hold = np.array(target.at_list(t)[0]) - tanker.position_e
             elif self._rel_hold is None:
-                self._rel_hold = p_e - tanker.position_e
+                self._rel_hold = np.array([px, py, pz]) - tanker.position_e
             since = "ever" if self._t_last_sp is None else f"{t - self._t_last_sp:.2f} s"
             log.warning(
                 "guided: no setpoint for %s (timeout %.2f s) at t=%.3f s; holding formation "
@@ -855,7 +863,11 @@ class UavGuidedAutopilot:
                 t,
                 np.round(self._rel_hold, 2).tolist(),
             )
-        rel = self._rel_hold if self._rel_hold is not None else p_e - tanker.position_e
+        rel = (
+            self._rel_hold
+            if self._rel_hold is not None
+            else np.array([px, py, pz]) - tanker.position_e
+        )
         return (tanker.position_e + rel).tolist(), tanker.velocity_e.tolist(), [0.0, 0.0, 0.0]
 
     def held_commands(self, t: float) -> dict[str, float] | None:
@@ -886,6 +898,10 @@ class UavGuidedAutopilot:
             Normalized commands for every control of the aircraft (for
             ``Aircraft.set_controls``), after mixing, position and rate limits.
         """
+        return self.update_flight(t, state.flight_state())
+
+    def update_flight(self, t: float, flight: FlightState) -> dict[str, float]:
+        """:meth:`update` on the flight variables alone (``Aircraft.flight_state()``)."""
         self._calls += 1
         if self._last is not None and (self._calls - 1) % self.config.update_every:
             return self._last
@@ -894,20 +910,19 @@ class UavGuidedAutopilot:
         # axis (a comprehension is a function call in Python 3.11, several times the cost
         # of its three additions) and clipped with comparisons (cheaper than min/max).
         cfg = self.config
-        u_b, v_b, w_b = state.velocity_body_mps.tolist()
+        (V_air, alpha_air, beta_air, p, q, r, psi, theta, phi, px, py, pz) = flight[:12]
+        vx, vy, vz, u_b, v_b, w_b = flight[12:]
         if cfg.inertial_velocity:
             V = math.sqrt(u_b * u_b + v_b * v_b + w_b * w_b)
             alpha = math.atan2(w_b, u_b)
             beta = math.asin(_clip(v_b / (V if V > 1e-9 else 1e-9), 1.0))
         else:
-            V, alpha, beta = state.V_mps, state.alpha_rad, state.beta_rad
-        p_e = state.position_ned_m
+            V, alpha, beta = V_air, alpha_air, beta_air
         dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
         self._t_prev = t
-        (tx, ty, tz), (tvx, tvy, tvz), (tax, tay, taz) = self._current_target(t, p_e)
+        (tx, ty, tz), (tvx, tvy, tvz), (tax, tay, taz) = self._current_target(t, px, py, pz)
         dv_max, a_max = cfg.max_velocity_error_mps, cfg.max_accel_mps2
         if dv_max > 0.0:  # velocity leash: the reference velocity within dv_max of the UAV's
-            vx, vy, vz = state.velocity_ned_mps.tolist()
             tvx = vx + _clip(tvx - vx, dv_max)
             tvy = vy + _clip(tvy - vy, dv_max)
             tvz = vz + _clip(tvz - vz, dv_max)
@@ -915,16 +930,15 @@ class UavGuidedAutopilot:
             tax, tay, taz = _clip(tax, a_max), _clip(tay, a_max), _clip(taz, a_max)
         R = self._R_p_e
         if R is None:
-            px, py, pz = p_e.tolist()
             ex, ey, ez = px - tx, py - ty, pz - tz
         else:
-            ex, ey, ez = (R @ (p_e - np.array([tx, ty, tz]))).tolist()
+            ex, ey, ez = (R @ np.array([px - tx, py - ty, pz - tz])).tolist()
         e_max = cfg.max_error_m
         ex, ey, ez = _clip(ex, e_max), _clip(ey, e_max), _clip(ez, e_max)
         gx, gy, gz = self._gust
         if self._use_gust:  # wind = inertial - air-relative velocity, body axes (air data)
-            Va, ca, sa = state.V_mps, math.cos(state.alpha_rad), math.sin(state.alpha_rad)
-            cb, sb = math.cos(state.beta_rad), math.sin(state.beta_rad)
+            Va, ca, sa = V_air, math.cos(alpha_air), math.sin(alpha_air)
+            cb, sb = math.cos(beta_air), math.sin(beta_air)
             tau = cfg.gust_filter_s
             k_f = 1.0 if tau <= 0.0 or self._t_prev_g is None else 1.0 - math.exp(-dt / tau)
             self._t_prev_g = t
@@ -950,17 +964,21 @@ class UavGuidedAutopilot:
             u_act = list(map(_lag_step, u_act, u_prev, decay))
             self._u_act = u_act
         x0 = self._x0
-        y = [  # x - x0 (psi wrapped to (-pi, pi]; the feed-forward offsets are in K_y), ...
-            V - x0[0],
+        # y written straight into the gain product's preallocated operand (struct packing
+        # costs under half of filling the array from a list)
+        self._pack_y(
+            self._y_buf,
+            0,
+            V - x0[0],  # x - x0 (psi wrapped to (-pi, pi]; the feed-forward offsets are in K_y)
             alpha - x0[1],
             beta - x0[2],
-            state.p_rps - x0[3],
-            state.q_rps - x0[4],
-            state.r_rps - x0[5],
-            (state.psi_rad - self._psi0 + math.pi) % (2.0 * math.pi) - math.pi,
-            state.theta_rad - x0[7],
-            state.phi_rad - x0[8],
-            ex,  # ... e_P, int e_P, delta_c, delta_a, v, a, w
+            p - x0[3],
+            q - x0[4],
+            r - x0[5],
+            (psi - self._psi0 + math.pi) % (2.0 * math.pi) - math.pi,
+            theta - x0[7],
+            phi - x0[8],
+            ex,  # e_P, int e_P, delta_c, delta_a, v, a, w
             ey,
             ez,
             ix,
@@ -977,21 +995,16 @@ class UavGuidedAutopilot:
             gx,
             gy,
             gz,
-        ]
-        # minus the commanded rates (into preallocated arrays: filling one from a list costs a
-        # third of building a new one)
-        y_arr, w_arr = self._y, self._w
-        y_arr[:] = y
-        np.dot(self._K_y, y_arr, out=w_arr)
-        w = np.add(w_arr, self._w0, out=w_arr).tolist()
+        )
+        # K_y y, into a preallocated result; w0 is added below (and the sum negated: the
+        # commanded rates)
+        w = np.dot(self._K_y, self._y, out=self._w).tolist()
         u_lim: list[float] = []
         u_pos: list[float] = []  # max(u, 0)
         saturated: list[bool] = []
-        for wi, rate, lo, hi, c in zip(
-            w, self._rate, self._u_min, self._u_max, u_prev, strict=True
-        ):
+        for wi, (w0, rate, lo, hi), c in zip(w, self._limits, u_prev, strict=True):
             # rate, then position limit
-            wl = -wi
+            wl = -(wi + w0)
             wr = rate if wl > rate else (-rate if wl < -rate else wl)
             u = c + wr * dt
             ul = hi if u > hi else (lo if u < lo else u)

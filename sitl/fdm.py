@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from aircraft import AIRCRAFT_DIR
-from sitl.state import THESIS_STATE_NAMES, AircraftState
+from sitl.state import THESIS_STATE_NAMES, AircraftState, FlightState
 
 __all__ = [
     "DT_S",
@@ -210,7 +210,8 @@ _TRIM_ONLY = {
     "KC135": ("fcs/pitch-trim-cmd-norm", "fcs/roll-trim-cmd-norm", "fcs/yaw-trim-cmd-norm"),
 }
 
-# State read list: (property, scale to SI). Order is relied on by Aircraft.state().
+# State read list: (property, scale to SI). Order is relied on by Aircraft.state() and
+# Aircraft.flight_state() (the first _N_FLIGHT entries).
 _STATE_PROPS = (
     ("velocities/vt-fps", FT_M),  # 0
     ("aero/alpha-rad", 1.0),
@@ -253,6 +254,7 @@ _STATE_PROPS = (
 _STATE_SCALE = tuple(s for _, s in _STATE_PROPS)
 _GET_DOUBLE = jsbsim.FGPropertyNode.get_double_value  # unbound: map() over the state nodes
 _N_STATE = len(_STATE_PROPS)
+_N_FLIGHT = 18  # the _STATE_PROPS read by Aircraft.flight_state(): V .. body velocity
 
 
 @dataclass(frozen=True)
@@ -345,6 +347,7 @@ class Aircraft:
         self._state_nodes = [self._node(pm, p) for p, _ in _STATE_PROPS]
         self._pos_nodes = [(s.name, self._node(pm, s.pos)) for s in _CONTROLS[name]]
         self._read_nodes = self._state_nodes + [n for _, n in self._pos_nodes]
+        self._flight_nodes = self._state_nodes[:_N_FLIGHT]
         self._cmd_nodes = {s.name: [self._node(pm, c) for c in s.cmd] for s in _CONTROLS[name]}
         self._commands: dict[str, float] = {s.name: 0.0 for s in _CONTROLS[name]}
         self.set("simulation/randomseed", int(seed))
@@ -497,6 +500,35 @@ class Aircraft:
             mass,
             dict(self._commands),
             dict(zip(self._specs, values[_N_STATE:], strict=True)),
+        )
+
+    def flight_state(self) -> FlightState:
+        """The autopilots' inputs, as :meth:`state` would give them (the same floats, bit for
+        bit), read without building the snapshot: 18 properties instead of the state's 45, no
+        arrays, no dictionaries.
+        """
+        v = list(map(_GET_DOUBLE, self._flight_nodes))
+        lat, lon, h = v[9], v[10], v[11] * FT_M
+        o = self.origin
+        return FlightState(
+            v[0] * FT_M,
+            v[1],
+            v[2],
+            v[3],
+            v[4],
+            v[5],
+            math.remainder(v[6], _TWO_PI),  # psi wrapped to [-pi, pi]
+            v[7],
+            v[8],
+            (lat - o.lat_rad) * (o.m0 + h),
+            (lon - o.lon_rad) * (o.n0 + h) * o.cos_lat,
+            o.alt_m - h,
+            v[12] * FT_M,
+            v[13] * FT_M,
+            v[14] * FT_M,
+            v[15] * FT_M,
+            v[16] * FT_M,
+            v[17] * FT_M,
         )
 
     # -- trim -----------------------------------------------------------------------------

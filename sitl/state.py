@@ -11,16 +11,47 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vision.geometry import rotation_from_euler, transform_from_pose
 
-__all__ = ["THESIS_STATE_NAMES", "AircraftState"]
+__all__ = ["THESIS_STATE_NAMES", "AircraftState", "FlightState"]
 
 #: Names of the thesis eq 2 state vector, in order.
 THESIS_STATE_NAMES = ("V", "alpha", "beta", "p", "q", "r", "psi", "theta", "phi", "x", "y", "z")
+
+
+class FlightState(NamedTuple):
+    """The flight variables an autopilot reads, as Python floats (SI, E; see
+    :class:`AircraftState` for their meaning).
+
+    :meth:`sitl.fdm.Aircraft.flight_state` reads them without building the
+    :class:`AircraftState` (no arrays, no dictionaries: the 60 Hz / 30 Hz autopilot laws make
+    no numpy call for their input); :meth:`AircraftState.flight_state` gives the same values
+    from a snapshot.
+    """
+
+    V_mps: float
+    alpha_rad: float
+    beta_rad: float
+    p_rps: float
+    q_rps: float
+    r_rps: float
+    psi_rad: float
+    theta_rad: float
+    phi_rad: float
+    x_m: float  # position_ned_m
+    y_m: float
+    z_m: float
+    v_north_mps: float  # velocity_ned_mps
+    v_east_mps: float
+    v_down_mps: float
+    u_mps: float  # velocity_body_mps
+    v_mps: float
+    w_mps: float
 
 
 @dataclass(slots=True)
@@ -170,6 +201,23 @@ class AircraftState:
     def z_m(self) -> float:
         """Down position in E, m."""
         return float(self.position_ned_m[2])
+
+    def flight_state(self) -> FlightState:
+        """The autopilots' inputs from this snapshot, as Python floats (:class:`FlightState`)."""
+        return FlightState(
+            self.V_mps,
+            self.alpha_rad,
+            self.beta_rad,
+            self.p_rps,
+            self.q_rps,
+            self.r_rps,
+            self.psi_rad,
+            self.theta_rad,
+            self.phi_rad,
+            *self.position_ned_m.tolist(),
+            *self.velocity_ned_mps.tolist(),
+            *self.velocity_body_mps.tolist(),
+        )
 
     def thesis_vector(self) -> NDArray[np.float64]:
         """The thesis eq 2 state vector.

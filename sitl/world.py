@@ -11,7 +11,11 @@ advances them in lockstep with a fixed step of 1/120 s. Each step, in this order
    between) may also offer ``held_commands(t)`` (:class:`HoldingAutopilot`): on the steps
    where it returns the commands it holds, the world neither reads that aircraft's state
    nor re-applies the unchanged commands (the state read is about a third of a step's
-   cost); the trajectory is the same, bit for bit;
+   cost); the trajectory is the same, bit for bit. An autopilot with
+   ``update_flight(t, flight)`` (:class:`FlightAutopilot`) gets the
+   :class:`sitl.state.FlightState` floats instead of the full snapshot (read with
+   ``Aircraft.flight_state``, or taken from the cached snapshot when something has read
+   it this step): the same numbers, without the snapshot's arrays and dictionaries;
 2. the tanker's wake (if enabled) is evaluated at the UAV's position relative to the
    tanker and applied to the UAV as a wind (induced velocity) and a rolling-moment
    coefficient (``Aircraft.set_wind_ned`` / ``set_wake``; thesis 2.2.3);
@@ -33,11 +37,19 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sitl.fdm import DT_S, Aircraft, FdmError, Origin, TrimResult
-from sitl.state import AircraftState
+from sitl.state import AircraftState, FlightState
 from sitl.turbulence import TURBULENCE_LEVELS, set_turbulence
 from vision.geometry import rotation_from_euler, rotation_z
 
-__all__ = ["Autopilot", "HoldingAutopilot", "Vehicle", "World", "WorldConfig", "seed_for"]
+__all__ = [
+    "Autopilot",
+    "FlightAutopilot",
+    "HoldingAutopilot",
+    "Vehicle",
+    "World",
+    "WorldConfig",
+    "seed_for",
+]
 
 
 class Autopilot(Protocol):
@@ -45,6 +57,14 @@ class Autopilot(Protocol):
 
     def update(self, t: float, state: AircraftState) -> Mapping[str, float]:
         """Normalized commands by control name for the step starting at ``t`` (s)."""
+        ...
+
+
+class FlightAutopilot(Autopilot, Protocol):
+    """An :class:`Autopilot` whose law reads only the :class:`sitl.state.FlightState` floats."""
+
+    def update_flight(self, t: float, flight: FlightState) -> Mapping[str, float]:
+        """``update(t, state)`` on ``state.flight_state()``: the same commands."""
         ...
 
 
@@ -240,18 +260,27 @@ class World:
         """Advance the world by one 1/120 s step (autopilots, wake, aircraft, boom)."""
         t = self.time_s
         vehicles = self.vehicles
+        applied = self._applied
         for v in vehicles:
             ap = v.autopilot
             if ap is None:
                 continue
             key = id(v)
             hold = getattr(ap, "held_commands", None)
-            held = hold(t) if hold is not None else None
-            if held is not None and self._applied.get(key) is held:
+            cmd = hold(t) if hold is not None else None
+            if cmd is None:
+                update_flight = getattr(ap, "update_flight", None)
+                if update_flight is None:
+                    cmd = ap.update(t, self.state(v))
+                else:  # the floats it reads, without building the snapshot (unless cached)
+                    st = self._states.get(key)
+                    cmd = update_flight(
+                        t, v.aircraft.flight_state() if st is None else st.flight_state()
+                    )
+            elif applied.get(key) is cmd:
                 continue  # the same commands are already set: no state read, no set
-            cmd = held if held is not None else ap.update(t, self.state(v))
             v.aircraft.set_controls(cmd)
-            self._applied[key] = cmd
+            applied[key] = cmd
         if self.wake is not None and self._n_steps % self.config.wake_period_steps == 0:
             self._apply_wake()
         boom_inputs = self._boom_inputs() if self._has_boom() else None

@@ -83,6 +83,20 @@ def test_state_matches_raw_jsbsim_properties(ice: Aircraft) -> None:
     assert st.rho_kgm3 == pytest.approx(0.6601, rel=1e-3)  # kg/m^3 at 6000 m
 
 
+def test_flight_state_equals_the_snapshot_bit_for_bit() -> None:
+    """Aircraft.flight_state() gives AircraftState.flight_state()'s floats exactly (in
+    turbulence, off the origin's latitude, heading wrapped)."""
+    ac = Aircraft("ICE101", Origin(0.6, -1.2, 150.0), seed=3)
+    ac.trim(MACH, ALT_M, heading_rad=3.1, position_ned=[120.0, -40.0])
+    set_turbulence(ac, "moderate")
+    for _ in range(3):
+        for _ in range(40):
+            ac.step()
+        fast, full = ac.flight_state(), ac.state().flight_state()
+        assert fast._fields == full._fields
+        assert [v.hex() for v in fast] == [v.hex() for v in full]
+
+
 def test_specific_force_balances_gravity_at_trim(ice: Aircraft) -> None:
     ice.trim(MACH, ALT_M)
     st = ice.state()

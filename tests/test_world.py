@@ -148,6 +148,38 @@ def test_held_commands_skip_the_state_read_and_keep_the_trajectory() -> None:
     assert abs(a[-1, 12 + 4]) > 1e-3  # the ramped pitch flap did pitch the UAV (rad/s)
 
 
+def test_flight_autopilots_fly_as_through_the_snapshot() -> None:
+    """The world hands the autopilots with update_flight the FlightState floats; the
+    trajectory equals the one through update(t, state), bit for bit."""
+    from sitl.bench.dynamics import _autopilots, _tanker_autopilot
+
+    class SnapshotOnly:  # the same autopilot without update_flight
+        def __init__(self, ap: object) -> None:
+            self.ap = ap
+
+        def update(self, t: float, state: AircraftState) -> Mapping[str, float]:
+            return self.ap.update(t, state)  # type: ignore[attr-defined, no-any-return]
+
+    trajectories = []
+    for wrap in (False, True):
+        w = World(WorldConfig(turbulence="light"))
+        w.tanker.autopilot = _tanker_autopilot(w)
+        w.uav.autopilot, feed = _autopilots(w)
+        assert feed is not None and hasattr(w.uav.autopilot, "update_flight")
+        if wrap:
+            w.tanker.autopilot = SnapshotOnly(w.tanker.autopilot)
+            w.uav.autopilot = SnapshotOnly(w.uav.autopilot)
+        rows = []
+        for k in range(240):
+            feed(k)
+            w.step()
+            if k % 12 == 5:  # cached snapshots on the next step, direct reads otherwise
+                t, u = w.tanker_state(), w.uav_state()
+                rows.append(np.concatenate([t.thesis_vector(), u.thesis_vector(), u.wind_ned_mps]))
+        trajectories.append(np.array(rows))
+    np.testing.assert_array_equal(trajectories[0], trajectories[1])
+
+
 def test_intruder_is_trimmed_and_stepped() -> None:
     w = World()
     v = w.add_intruder([2000.0, 500.0, -6100.0], heading_rad=3.0, mach=0.6)

@@ -65,7 +65,9 @@ def _optional(module: str, attr: str) -> Any:
 def _autopilots(world: World) -> tuple[Autopilot | None, Callable[[int], None] | None]:
     """The UAV guided autopilot holding pre-contact (with its 10 Hz setpoint feed), if any.
 
-    Returns the autopilot and a per-step hook that submits the setpoint stream.
+    Returns the autopilot and a per-step hook that submits the setpoint stream. The datalink
+    pose and the stream read the tanker's ``Aircraft.flight_state()`` (its snapshot's floats,
+    bit for bit, at a fraction of the cost).
     """
     factory = _optional("sitl.autopilot_uav", "guided_autopilot_for")
     setpoints = importlib.import_module("sitl.setpoints") if factory is not None else None
@@ -77,21 +79,19 @@ def _autopilots(world: World) -> tuple[Autopilot | None, Callable[[int], None] |
         MACH, tr.altitude_m, tr.heading_rad, np.asarray(tr.state.position_ned_m)[:2]
     )
 
+    tanker = world.tanker.aircraft
+
     def tanker_pose() -> Any:
-        st = world.tanker_state()
-        return setpoints.TankerPose(
-            st.position_ned_m, st.velocity_ned_mps, st.psi_rad, st.theta_rad, st.phi_rad
-        )
+        f = tanker.flight_state()  # the tanker state's floats, without the snapshot
+        return setpoints.TankerPose(f[9:12], f[12:15], f.psi_rad, f.theta_rad, f.phi_rad)
 
     ap = factory(probe, probe_trim, tanker_pose)
     offset = world.uav_state().position_ned_m - world.tanker_state().position_ned_m
 
     def feed(k: int) -> None:
         if k % SETPOINT_PERIOD_STEPS == 0:
-            t = world.tanker_state()
-            ap.submit(
-                setpoints.Setpoint(world.time_s, t.position_ned_m + offset, t.velocity_ned_mps)
-            )
+            f = tanker.flight_state()
+            ap.submit(setpoints.Setpoint(world.time_s, np.add(f[9:12], offset), f[12:15]))
 
     return ap, feed
 
