@@ -238,10 +238,6 @@ class TankerTrack:
         return BodyState(p, self.velocity_e, self.euler, rates)
 
 
-def _ms(t0: float) -> float:
-    return (time.perf_counter() - t0) * 1e3
-
-
 def _stage_ms(t0: float, marks: dict[str, float]) -> dict[str, float]:
     """Each stage's duration (ms) from ``perf_counter`` marks taken at its end, in order
     from ``t0``: ``predict`` (telemetry drained, filter predicted, the pose predicted),
@@ -506,6 +502,7 @@ class RefuelLoop:
         assert tanker_f is not None
         p_mv = None
         mv_out = None
+        mv_trusted = False  # an accepted MV update from enough corners
         if res.valid and res.pose is not None:
             C_T_T = res.pose.C_T_T
             p_mv = mv_position_e(tanker_f.E_T_B, C_T_T, self.C_T_U)
@@ -514,7 +511,8 @@ class RefuelLoop:
             )
             if mv_out is not None:
                 self._note(mv_out, t_frame)
-                if mv_out.accepted and res.n_matched >= MV_FEW_CORNERS:
+                mv_trusted = mv_out.accepted and res.n_matched >= MV_FEW_CORNERS
+                if mv_trusted:
                     self._mv_attitude_update(ekf, t_frame, tanker_f.E_T_B, C_T_T)
         stages["fuse"] = time.perf_counter()
         # guidance on the fused state at the filter's time
@@ -560,8 +558,7 @@ class RefuelLoop:
         # After the setpoint is out (none of this changes it; it is latency otherwise): the
         # GPS bias the next fixes are corrected by, the shadow interpolation fusion and the
         # P_BR of each source for the frame log.
-        if mv_out is not None and mv_out.accepted and res.n_matched >= MV_FEW_CORNERS:
-            assert p_mv is not None
+        if mv_trusted and p_mv is not None:
             self._track_gps_bias(t_frame, p_mv)
         p_gps = None
         if self._gps is not None:
@@ -577,7 +574,11 @@ class RefuelLoop:
         )
         rec.update(
             phase=self.phases.phase.value,
-            timings_ms={**res.timings_ms, **_stage_ms(t0, stages), "refuel": _ms(t0)},
+            timings_ms={
+                **res.timings_ms,
+                **_stage_ms(t0, stages),
+                "refuel": (time.perf_counter() - t0) * 1e3,
+            },
             corners={"n": res.n_corners},
             matches={
                 "n_matched": res.n_matched,
