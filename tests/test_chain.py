@@ -14,6 +14,7 @@ from companion.config import parse_config
 from sitl.mesh import load_obj
 from sitl.render import Renderer, RenderOptions, SceneObject
 from vision.camera import PinholeCamera, camera_mount
+from vision.corners import detect_corners
 from vision.feature_model import FeatureModel
 from vision.geometry import invert_transform, transform_from_pose
 
@@ -217,3 +218,52 @@ def test_region_of_interest_falls_back_to_the_whole_frame_and_checks_its_margin(
             ChainOptions(roi_margin_fraction=bad)
     with pytest.raises(ChainError, match="got 0.15"):
         ChainOptions(roi_margin_fraction=0.15, gate_fraction=0.2)
+
+
+def test_second_start_and_repeated_correspondences_cost_no_extra_estimate() -> None:
+    """The last estimate is tried as a second start only when it projects the model more
+    than ``second_start_px`` from the prediction, and a pass that matches the same corners
+    as an earlier one reuses its estimate: ``solves`` counts the estimator calls."""
+    image, truth, pred = frame(45.0, 12)
+    chain = RefuelChain(CAM, model())
+    calls = 0
+    estimate = chain._estimate
+
+    def counted(*args: object) -> object:
+        nonlocal calls
+        calls += 1
+        return estimate(*args)  # type: ignore[arg-type]
+
+    chain._estimate = counted  # type: ignore[method-assign]
+    first = chain.process(image, 0.0, pred)
+    assert first.valid and first.pose is not None and first.solves == calls >= 1
+    # again from the estimate itself: the two starts coincide, one pass, no new correspondences
+    calls = 0
+    again = chain.process(image, 0.1, first.pose.C_T_T)
+    assert again.valid and again.solves == calls == 1, (again.solves, calls)
+    # from a prediction 0.5 m below the last estimate: both starts are tried; the rematch
+    # passes that find the same matches as the first cost nothing
+    calls = 0
+    off = first.pose.C_T_T @ transform_from_pose([0.0, 0.0, 0.5], 0.0, 0.0, 0.0)
+    both = chain.process(image, 0.2, off)
+    assert both.valid and both.solves == calls
+    assert both.pose is not None
+    assert np.linalg.norm(uav_position_error(both.pose.C_T_T, truth)) < 0.5
+    # within a frame, a pass from another start that matches the same corners gets the
+    # estimate already made, without calling the estimator
+    c = detect_corners(image, max_corners=200, min_distance=6)
+    detected = np.column_stack([c.points, c.area, c.hue])
+    timings = dict.fromkeys(("corners", "project", "match", "pose", "total"), 0.0)
+    chain._outcomes.clear()
+    calls = 0
+    a = chain._solve(detected, (pred[:3, :3], pred[:3, 3]), timings)
+    n_first = calls
+    near = pred @ transform_from_pose([0.0, 0.0, 0.01], 0.0, 0.0, 0.0)  # 1 cm: same matches
+    b = chain._solve(detected, (near[:3, :3], near[:3, 3]), timings)
+    assert n_first >= 1 and calls == n_first and b is a
+    # the second start was used: its projection widened the corner region; a chain that
+    # never takes it (second_start_px huge) searches around the prediction alone
+    only = RefuelChain(CAM, model(), options=ChainOptions(second_start_px=1e6))
+    only.process(image, 0.0, pred)
+    alone = only.process(image, 0.2, off)
+    assert both.roi is not None and alone.roi is not None and both.roi != alone.roi
