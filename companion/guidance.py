@@ -76,6 +76,7 @@ turbulence on the SITL. The CG acceleration is taken equal to the receptacle's.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -87,10 +88,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from aircraft import load_tanker_features
 from companion.config import GuidanceSection
 from vision.geometry import (
-    E_T_P,
     FloatArray,
-    P_BR_indirect,
-    invert_transform,
     rotation_from_euler,
     rotation_z,
     transform_from_pose,
@@ -137,6 +135,12 @@ class GuidanceError(ValueError):
 
 class LqrError(ValueError):
     """Bad LQR problem data; the message names the matrix and the problem."""
+
+
+def _all_finite(*vectors: FloatArray) -> bool:
+    """Whether every entry of the (short) vectors is finite: Python floats, a fraction of
+    the numpy calls' overhead per frame."""
+    return all(map(math.isfinite, itertools.chain.from_iterable(v.tolist() for v in vectors)))
 
 
 def _vec3(value: ArrayLike, name: str) -> FloatArray:
@@ -321,12 +325,7 @@ class BodyState:
     @property
     def finite(self) -> bool:
         """True when every component is finite."""
-        return bool(
-            np.all(np.isfinite(self.position_e))
-            and np.all(np.isfinite(self.velocity_e))
-            and np.all(np.isfinite(self.euler))
-            and np.all(np.isfinite(self.rates_b))
-        )
+        return _all_finite(self.position_e, self.velocity_e, self.euler, self.rates_b)
 
     @property
     def R_e_b(self) -> FloatArray:
@@ -378,7 +377,7 @@ class GuidanceInput:
     def finite(self) -> bool:
         """True when every used value is finite."""
         extra = [v for v in (self.autopilot_position_e, self.autopilot_velocity_e) if v is not None]
-        return self.uav.finite and self.tanker.finite and all(np.all(np.isfinite(v)) for v in extra)
+        return self.uav.finite and self.tanker.finite and _all_finite(*extra)
 
 
 @dataclass(frozen=True)
@@ -453,11 +452,7 @@ class PositionTarget:
     @property
     def finite(self) -> bool:
         """True when position, velocity and acceleration are all finite."""
-        return bool(
-            np.all(np.isfinite(self.position_e))
-            and np.all(np.isfinite(self.velocity_e))
-            and np.all(np.isfinite(self.acceleration_e))
-        )
+        return _all_finite(self.position_e, self.velocity_e, self.acceleration_e)
 
 
 def advance_setpoint(sp: PositionTarget, time_boot_ms: int) -> PositionTarget:
@@ -549,15 +544,16 @@ def relative_state(
     B_t = _vec3(window_center_t, "window_center_t")
     R_u = _vec3(receptacle_u, "receptacle_u")
     psi0 = track_heading(tanker)
-    P_T_E = invert_transform(E_T_P(psi0))
-    E_T_T = tanker.E_T_B
-    BR_p = P_BR_indirect(P_T_E @ E_T_T, E_T_T, uav.E_T_B, np.eye(4), B_t, R_u)
+    R_e_t, R_e_u = tanker.R_e_b, uav.R_e_b
+    # Eq 1 with C = U (vision.geometry.P_BR_indirect, C_T_U = I): both points in E, their
+    # difference rotated into P; the same vector without the 4x4 products and inverse.
+    BR_e = tanker.position_e + R_e_t @ B_t - uav.position_e - R_e_u @ R_u
     v_B, v_R = tanker.velocity_e, uav.velocity_e
     if rotation_terms:
-        v_B = v_B + tanker.R_e_b @ np.cross(tanker.rates_b, B_t)
-        v_R = v_R + uav.R_e_b @ np.cross(uav.rates_b, R_u)
-    BR_dot_p = rotation_z(psi0).T @ (v_B - v_R)
-    return BR_p, BR_dot_p, psi0
+        v_B = v_B + R_e_t @ np.cross(tanker.rates_b, B_t)
+        v_R = v_R + R_e_u @ np.cross(uav.rates_b, R_u)
+    R_p_e = rotation_z(psi0).T
+    return R_p_e @ BR_e, R_p_e @ (v_B - v_R), psi0
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from companion.guidance import (
     relative_state,
     riccati_residual,
 )
-from vision.geometry import rotation_z
+from vision.geometry import E_T_P, P_BR_indirect, invert_transform, rotation_z
 from vision.reference_path import docking_path
 
 B_T = np.array([-27.2, 0.0, 7.9])
@@ -135,6 +135,10 @@ def test_relative_state_is_invariant_to_heading_and_uses_attitudes() -> None:
         B_e = p0 + tanker.R_e_b @ B_T
         R_e = uav.position_e + uav.R_e_b @ R_U
         np.testing.assert_allclose(BR, Rz.T @ (B_e - R_e), atol=1e-9)
+        # and eq 1 the thesis' way, through the 4x4 transforms (C = U)
+        P_T_T = invert_transform(E_T_P(psi0)) @ tanker.E_T_B
+        eq1 = P_BR_indirect(P_T_T, tanker.E_T_B, uav.E_T_B, np.eye(4), B_T, R_U)
+        np.testing.assert_allclose(BR, eq1, atol=1e-9)
 
 
 def test_relative_rate_includes_rotation() -> None:
