@@ -48,7 +48,7 @@ from vision.pose_glsdc import GLSDC_MIN_POINTS, glsdc_pose
 from vision.pose_lhm import lhm_pose
 from vision.pose_result import PoseResult
 
-__all__ = ["ChainError", "ChainOptions", "ChainResult", "RefuelChain"]
+__all__ = ["ChainError", "ChainOptions", "ChainPlan", "ChainResult", "RefuelChain"]
 
 log = logging.getLogger(__name__)
 
@@ -216,6 +216,35 @@ class ChainResult:
     solves: int = 0
 
 
+@dataclass(frozen=True)
+class ChainPlan:
+    """The part of a frame's work that needs its time and prediction but not its pixels
+    (:meth:`RefuelChain.prepare`): it can run while the frame's JPEG decodes.
+
+    Attributes
+    ----------
+    t_s : float, s
+        The frame's autopilot time stamp.
+    prior : (R_c_t, t_c)
+        The prediction as a pose.
+    starts : list of (R_c_t, t_c)
+        The poses the frame is matched from: the prior, then the last estimate when it is
+        recent and projects the model apart from the prior (``second_start_px``).
+    roi : (col0, row0, col1, row1) or None
+        The corner region of interest (see the module docstring).
+    project_ms : float
+        Time spent projecting the model for it.
+    """
+
+    t_s: float
+    prior: tuple[FloatArray, FloatArray]
+    starts: list[tuple[FloatArray, FloatArray]]
+    roi: tuple[int, int, int, int] | None
+    project_ms: float
+    _generation: int  # the chain's frame count when planned: a later frame voids the plan
+    _projections: dict[bytes, tuple[FloatArray, NDArray[np.bool_]]]
+
+
 def _score(outcome: tuple[MatchResult, PoseResult]) -> tuple[int, float]:
     """Ordering of two estimates of one frame: more matches, then smaller residual."""
     return outcome[0].n_matched, -outcome[1].residual
@@ -273,6 +302,7 @@ class RefuelChain:
         self._model_rows = np.column_stack([model.area, model.hue])
         self._rlog = RateLimitedLog(log)
         self._solves = 0  # pose estimator calls in the current frame
+        self._generation = 0  # frames processed (a plan is for the next one only)
         # this frame's estimates by their correspondences (MatchResult.index bytes)
         self._outcomes: dict[bytes, tuple[MatchResult, PoseResult] | str] = {}
 
@@ -462,16 +492,51 @@ class RefuelChain:
         return m, pose
 
     # -- the frame -------------------------------------------------------------------------
-    def process(self, image: Any, t_s: float, C_T_T_pred: Any) -> ChainResult:
-        """Run one frame (BGR uint8 (H, W, 3) or grey) stamped ``t_s`` (autopilot s) with
-        the predicted ``C_T_T`` (4, 4); never raises for bad data (see the module doc)."""
-        t0 = time.perf_counter()
+    def prepare(self, t_s: float, C_T_T_pred: Any) -> ChainPlan | None:
+        """The frame-independent start of :meth:`process` for the next frame, stamped
+        ``t_s`` with the prediction ``C_T_T_pred``: its starting poses and corner ROI.
+
+        Pass the plan to that frame's :meth:`process` (with the same ``t_s``); a plan made
+        before another frame was processed is ignored there. None when the prediction is
+        not a usable pose (``process`` flags it)."""
         timings = dict.fromkeys(_STAGES, 0.0)
-        self._projections.clear()
-        self._outcomes.clear()
-        self._solves = 0
+        return self._plan(t_s, C_T_T_pred, timings)
+
+    def _plan(self, t_s: float, C_T_T_pred: Any, timings: dict[str, float]) -> ChainPlan | None:
+        self._projections = {}  # the plan's projections, reused by its frame
         prior = _prediction(C_T_T_pred)
         if prior is None:
+            return None
+        starts = [prior]
+        last, last_t = self.previous, self._previous_t
+        if last is not None and last_t is not None:
+            if 0.0 <= t_s - last_t <= self.options.previous_max_age_s:  # tried below as well
+                if self._distinct(prior, (last.R_c_t, last.t_c), timings):
+                    starts.append((last.R_c_t, last.t_c))
+        roi = self._roi(starts, timings)
+        return ChainPlan(
+            t_s, prior, starts, roi, timings["project"], self._generation, self._projections
+        )
+
+    def process(
+        self, image: Any, t_s: float, C_T_T_pred: Any, plan: ChainPlan | None = None
+    ) -> ChainResult:
+        """Run one frame (BGR uint8 (H, W, 3) or grey) stamped ``t_s`` (autopilot s) with
+        the predicted ``C_T_T`` (4, 4); never raises for bad data (see the module doc).
+
+        ``plan``: this frame's :meth:`prepare` (made from the same ``C_T_T_pred``), which
+        saves its work here; ignored unless it was made for ``t_s`` since the last frame."""
+        t0 = time.perf_counter()
+        timings = dict.fromkeys(_STAGES, 0.0)
+        self._outcomes.clear()
+        self._solves = 0
+        if plan is not None and plan.t_s == t_s and plan._generation == self._generation:
+            self._projections = plan._projections
+            timings["project"] = plan.project_ms
+        else:
+            plan = self._plan(t_s, C_T_T_pred, timings)
+        self._generation += 1
+        if plan is None:
             return self._flag(
                 t_s,
                 "prediction",
@@ -481,6 +546,7 @@ class RefuelChain:
                 t0,
                 timings,
             )
+        prior, starts, roi = plan.prior, plan.starts, plan.roi
         img = image if isinstance(image, np.ndarray) else None
         if img is None or img.size == 0 or img.ndim not in (2, 3):
             shape = getattr(image, "shape", type(image).__name__)
@@ -490,13 +556,6 @@ class RefuelChain:
             why += f"{self.camera.width}x{self.camera.height}"
             return self._flag(t_s, "frame", why, prior, t0, timings)
 
-        starts = [prior]
-        last, last_t = self.previous, self._previous_t
-        if last is not None and last_t is not None:
-            if 0.0 <= t_s - last_t <= self.options.previous_max_age_s:  # tried below as well
-                if self._distinct(prior, (last.R_c_t, last.t_c), timings):
-                    starts.append((last.R_c_t, last.t_c))
-        roi = self._roi(starts, timings)
         t = time.perf_counter()
         try:
             c = detect_corners(

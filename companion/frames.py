@@ -32,6 +32,7 @@ import time
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -164,8 +165,9 @@ class MavlinkFrameSource(FrameSource):
     The link's reader thread reassembles JPEGs (:class:`companion.image_rx.ImageAssembler`)
     and decodes each one as soon as its last chunk is in (``cv2.imdecode`` releases the
     GIL, so the main thread runs meanwhile), so that :meth:`read` hands over a ready
-    frame. A frame that fails to decode, or whose size differs from its handshake, is
-    dropped with a log line.
+    frame. With decode listeners (:meth:`add_decode_listener`) the decode runs on a worker
+    thread while the reader thread runs them. A frame that fails to decode, or whose size
+    differs from its handshake, is dropped with a log line.
     """
 
     TYPES = ("CAMERA_IMAGE_CAPTURED", "DATA_TRANSMISSION_HANDSHAKE", "ENCAPSULATED_DATA")
@@ -176,16 +178,50 @@ class MavlinkFrameSource(FrameSource):
         self.assembler = ImageAssembler()
         self._q = _NewestQueue(queue_size, self.dropped)
         self._closed = False
+        self._decode_listeners: list[Callable[[int | None], None]] = []
+        self._decoder: ThreadPoolExecutor | None = None  # with listeners: decodes meanwhile
         link.add_listener(self.TYPES, self._on_message)
+
+    def add_decode_listener(self, fn: Callable[[int | None], None]) -> None:
+        """Call ``fn(stamp_ns)`` (the link's reader thread) for each complete image while its
+        JPEG decodes on a worker thread: work that needs the frame's autopilot time stamp
+        (None if unknown) but not its pixels then overlaps the decode (``cv2.imdecode``
+        releases the GIL), and the frame is queued once both are done. A listener that
+        raises is logged (rate-limited) and the frame goes on."""
+        if self._decoder is None:
+            self._decoder = ThreadPoolExecutor(1, thread_name_prefix="jpeg")
+        self._decode_listeners.append(fn)
 
     def _on_message(self, sample: TelemetrySample) -> None:
         if self._closed or sample.sysid != self.link.sysid:
             return
         img = self.assembler.feed(sample.msg, sample.rx_ns)
-        if img is not None:
-            frame = self._decode(img)
-            if frame is not None:
-                self._q.put(frame)
+        if img is None:
+            return
+        if img.time_boot_ms is not None:
+            stamp: int | None = img.time_boot_ms * 1_000_000
+        else:
+            stamp = self.link.timebase.now_ns(img.rx_ns)  # no announcement: estimated
+        index = img.image_index if img.image_index is not None else self.assembler.completed - 1
+        raw = self._decode_meanwhile(img.jpeg, stamp)
+        frame = self._frame(img, raw, stamp, index)
+        if frame is not None:
+            self._q.put(frame)
+
+    def _decode_meanwhile(self, jpeg: bytes, stamp: int | None) -> np.ndarray | None:
+        """The decoded JPEG, with the decode listeners run while it decodes."""
+        pending = None
+        if self._decoder is not None:
+            try:
+                pending = self._decoder.submit(_imdecode, jpeg)
+            except RuntimeError:  # shut down (closing): decode here
+                pending = None
+        for fn in self._decode_listeners:
+            try:
+                fn(stamp)
+            except Exception as exc:
+                self._rlog.warning("listener", "frames: decode listener %r failed: %r", fn, exc)
+        return pending.result() if pending is not None else _imdecode(jpeg)
 
     def read(self, timeout_s: float) -> Frame | None:
         """The next decoded frame (see :class:`FrameSource`)."""
@@ -194,8 +230,9 @@ class MavlinkFrameSource(FrameSource):
             return None
         return dataclasses.replace(frame, dequeued_ns=time.monotonic_ns())
 
-    def _decode(self, img: ReceivedImage) -> Frame | None:
-        raw = cv2.imdecode(np.frombuffer(img.jpeg, np.uint8), cv2.IMREAD_COLOR)
+    def _frame(
+        self, img: ReceivedImage, raw: np.ndarray | None, stamp: int | None, index: int
+    ) -> Frame | None:
         if raw is None or raw.shape[:2] != (img.height, img.width):
             got = None if raw is None else raw.shape[:2]
             self._drop(
@@ -208,17 +245,20 @@ class MavlinkFrameSource(FrameSource):
                 got,
             )
             return None
-        if img.time_boot_ms is not None:
-            stamp: int | None = img.time_boot_ms * 1_000_000
-        else:
-            stamp = self.link.timebase.now_ns(img.rx_ns)  # no announcement: estimated
-        index = img.image_index if img.image_index is not None else self.assembler.completed - 1
         image = raw.astype(np.uint8, copy=False)
         return Frame(image, stamp, index, img.rx_ns, decoded_ns=time.monotonic_ns())
 
     def close(self) -> None:
         """Stop taking messages (the link stays open: it is not ours)."""
         self._closed = True
+        if self._decoder is not None:
+            self._decoder.shutdown(wait=False)
+
+
+def _imdecode(jpeg: bytes) -> np.ndarray | None:
+    """BGR image of a JPEG, None if it does not decode."""
+    raw: np.ndarray | None = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    return raw
 
 
 class OpenCVFrameSource(FrameSource):

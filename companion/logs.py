@@ -205,6 +205,7 @@ FRAME_LOG_KEYS = (
     "height",
     "latency_ms",  # frame received -> processing done, ms
     "timings_ms",  # {stage: ms}
+    "planned",  # the frame's prediction was made while its JPEG decoded (bool)
     "corners",  # detected corners, (N, 2+) pixels
     "matches",  # matching result
     "pose",  # camera-to-tanker pose (C_T_T)

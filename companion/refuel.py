@@ -46,13 +46,14 @@ import threading
 import time
 from collections import deque
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from aircraft import load_tanker_features
-from companion.chain import RefuelChain
+from companion.chain import ChainPlan, RefuelChain
 from companion.config import CompanionConfig
 from companion.ekf import (
     TABLE11_MV_SIGMA_C,
@@ -260,6 +261,21 @@ def _sample_time_s(s: TelemetrySample) -> float:
     return math.nan if s.autopilot_ns is None else s.autopilot_ns * 1e-9
 
 
+@dataclass(frozen=True)
+class _FramePlan:
+    """A frame's prediction, made before its pixels are in (:meth:`RefuelLoop.prepare`)."""
+
+    t_frame: float
+    drained: int  # RefuelLoop._drained when made
+    uav: BodyState  # the EKF's predicted state
+    C_T_T_pred: FloatArray
+    chain: ChainPlan | None
+
+    def valid_for(self, t_frame: float, drained: int) -> bool:
+        """For the frame at ``t_frame`` with no telemetry taken since."""
+        return t_frame == self.t_frame and drained == self.drained
+
+
 class RefuelLoop:
     """The per-frame refueling hook (see the module docstring).
 
@@ -295,6 +311,8 @@ class RefuelLoop:
         self.setpoints_sent = 0
         self.mv_dropped = 0
         self._queue: deque[TelemetrySample] = deque(maxlen=5000)
+        self._drained = 0  # telemetry samples taken from the queue (a plan's validity)
+        self._plan: _FramePlan | None = None  # the next frame's, made while it decodes
         self._lock = threading.Lock()
         self._link: Link | None = None
         self._attitude: tuple[float, FloatArray] | None = None
@@ -333,6 +351,7 @@ class RefuelLoop:
     def _drain_locked(self, ap_sysid: int | None) -> None:
         samples = list(self._queue)
         self._queue.clear()
+        self._drained += len(samples)
         # in time order; at equal stamps the IMU first (it drives the prediction)
         samples.sort(key=lambda s: (_sample_time_s(s), s.msg.get_type() != "HIGHRES_IMU"))
         for s in samples:
@@ -447,8 +466,42 @@ class RefuelLoop:
             raise RefuelError("the service has no link")
         if self._link is not link:
             self.attach(link)
+            add = getattr(service.source, "add_decode_listener", None)
+            if add is not None:  # plan each frame while its JPEG decodes
+                add(self.prepare)
         log_frame(service, frame)  # the service's own debug line for every frame
         return self.process(link, frame)
+
+    def prepare(self, stamp_ns: int | None) -> None:
+        """Plan the frame stamped ``stamp_ns`` (autopilot ns) while its JPEG decodes
+        (:meth:`companion.frames.MavlinkFrameSource.add_decode_listener`, reader thread):
+        the EKF prediction to its time, the predicted ``C_T_T`` and the chain's
+        :meth:`~companion.chain.RefuelChain.prepare`. The decode releases the GIL, so this
+        Python work comes off the frame's latency. The frame uses the plan only if no
+        telemetry was taken in between (else it plans again, the same way)."""
+        with self._lock:
+            self._plan = None
+            ekf = self.ekf
+            if stamp_ns is None or ekf is None or not self.tanker.known:
+                return
+            t_frame = stamp_ns * 1e-9
+            if self._last_t_s is not None and t_frame < self._last_t_s - 1.0:
+                return  # the autopilot rebooted: the frame restarts the filter
+            if self._stale_telemetry(t_frame) is not None:
+                return
+            self._plan = self._plan_locked(ekf, t_frame)
+
+    def _plan_locked(self, ekf: RefuelEkf, t_frame: float) -> _FramePlan:
+        """The EKF predicted to ``t_frame``, the UAV state and ``C_T_T`` it predicts, the
+        chain's plan from them."""
+        ekf.predict_to(t_frame)
+        uav = self.uav_state()
+        tanker_ref = self.tanker.at(ekf.t_s)
+        assert uav is not None and tanker_ref is not None
+        C_T_T_pred = self.C_T_U @ invert_transform(uav.E_T_B) @ tanker_ref.E_T_B
+        return _FramePlan(
+            t_frame, self._drained, uav, C_T_T_pred, self.chain.prepare(t_frame, C_T_T_pred)
+        )
 
     def process(self, link: Link, frame: Frame) -> dict[str, Any]:
         """Run one frame through the loop; returns its frame-log fields."""
@@ -488,15 +541,13 @@ class RefuelLoop:
             rec["phase"] = self.phases.phase.value
             rec["error"] = stale
             return rec
-        ekf.predict_to(t_frame)
-        t_ref = ekf.t_s
-        uav = self.uav_state()
-        tanker_ref = self.tanker.at(t_ref)
-        assert uav is not None and tanker_ref is not None
-        C_T_T_pred = self.C_T_U @ invert_transform(uav.E_T_B) @ tanker_ref.E_T_B
-        uav_f = uav  # the predicted state, for the shadow figures after the setpoint
+        plan, self._plan = self._plan, None
+        rec["planned"] = plan is not None and plan.valid_for(t_frame, self._drained)
+        if plan is None or not rec["planned"]:
+            plan = self._plan_locked(ekf, t_frame)
+        uav_f = plan.uav  # the predicted state, for the shadow figures after the setpoint
         stages = {"predict": time.perf_counter()}
-        res = self.chain.process(frame.image, t_frame, C_T_T_pred)
+        res = self.chain.process(frame.image, t_frame, plan.C_T_T_pred, plan.chain)
         stages["chain"] = time.perf_counter()
         tanker_f = self.tanker.at(t_frame)
         assert tanker_f is not None

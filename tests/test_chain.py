@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from functools import cache
 
 import numpy as np
 import pytest
 
 import aircraft
-from companion.chain import ChainError, ChainOptions, RefuelChain
+from companion.chain import ChainError, ChainOptions, ChainResult, RefuelChain
 from companion.config import parse_config
 from sitl.mesh import load_obj
 from sitl.render import Renderer, RenderOptions, SceneObject
@@ -267,3 +268,33 @@ def test_second_start_and_repeated_correspondences_cost_no_extra_estimate() -> N
     only.process(image, 0.0, pred)
     alone = only.process(image, 0.2, off)
     assert both.roi is not None and alone.roi is not None and both.roi != alone.roi
+
+
+def test_a_plan_gives_the_frames_result_and_only_for_that_frame() -> None:
+    frames = [frame(45.0 - 3.0 * k, 30 + k) for k in range(4)]
+    plain = RefuelChain(CAM, model(), "mnp", "lhm")
+    planned = RefuelChain(CAM, model(), "mnp", "lhm")
+
+    def same(a: ChainResult, b: ChainResult) -> None:
+        assert (a.valid, a.reason, a.roi, a.n_corners) == (b.valid, b.reason, b.roi, b.n_corners)
+        assert np.array_equal(a.index, b.index)
+        assert a.pose is not None and b.pose is not None
+        assert np.array_equal(a.pose.C_T_T, b.pose.C_T_T)
+
+    for k, (image, _, pred) in enumerate(frames[:2]):
+        plan = planned.prepare(0.1 * k, pred)  # before the pixels, as while the JPEG decodes
+        assert plan is not None and plan.t_s == 0.1 * k
+        same(plain.process(image, 0.1 * k, pred), planned.process(image, 0.1 * k, pred, plan))
+    # a plan from a wrong prediction (3 m off: another ROI) is not used for another time,
+    # nor after another frame was processed
+    image, _, pred = frames[2]
+    wrong = pred @ transform_from_pose([0.0, 3.0, 0.0], 0.0, 0.0, 0.0)
+    bad = planned.prepare(0.2, wrong)
+    assert bad is not None and bad.roi != planned.prepare(0.2, pred).roi  # type: ignore[union-attr]
+    same(plain.process(image, 0.2, pred), planned.process(image, 0.2, pred, replace(bad, t_s=0.25)))
+    image, _, pred = frames[3]
+    stale = planned.prepare(0.3, wrong)
+    same(plain.process(image, 0.25, pred), planned.process(image, 0.25, pred))
+    same(plain.process(image, 0.3, pred), planned.process(image, 0.3, pred, stale))
+    # and a prediction that is not a pose plans nothing (process flags it)
+    assert planned.prepare(0.4, np.full((4, 4), np.nan)) is None

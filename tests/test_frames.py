@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from companion import frames as frames_module
 from companion.config import LinkSection
 from companion.frames import FrameSourceError, MavlinkFrameSource, as_bgr, open_frame_source
 from companion.image_rx import ImageAssembler
@@ -211,6 +212,47 @@ def test_mavlink_corrupt_and_truncated_frames_are_dropped(camera_link: Any) -> N
     assert src.assembler.dropped["incomplete"] == 2  # the corrupt and the truncated frame
     assert link.stats.bad_data >= 1  # the corrupted packet
     assert src.dropped["decode"] == 1  # the garbage JPEG
+
+
+def test_decode_listeners_run_while_the_frame_decodes(
+    camera_link: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    cam, link, src = camera_link
+    assert isinstance(src, MavlinkFrameSource)
+    calls: list[tuple[int | None, str, int]] = []
+
+    def listener(stamp_ns: int | None) -> None:
+        # before the frame is queued, on the reader thread, the decode on another thread
+        calls.append((stamp_ns, threading.current_thread().name, src._q.q.qsize()))
+
+    def broken(stamp_ns: int | None) -> None:
+        raise RuntimeError("listener bug")
+
+    src.add_decode_listener(broken)
+    src.add_decode_listener(listener)
+    decoder_threads: set[str] = set()
+    real = frames_module._imdecode
+
+    def spy(jpeg: bytes) -> np.ndarray | None:
+        decoder_threads.add(threading.current_thread().name)
+        return real(jpeg)
+
+    frames_module._imdecode = spy
+    try:
+        for k in range(2):
+            jpeg = jpeg_of(make_image(seed=20 + k))
+            cam.send_packets(frame_messages(jpeg, index=k, t_ms=500 + 100 * k))
+            frame = src.read(3.0)
+            assert frame is not None and frame.index == k  # the broken listener cost nothing
+            expected = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+            assert np.array_equal(frame.image, expected)
+    finally:
+        frames_module._imdecode = real
+    assert [c[0] for c in calls] == [500_000_000, 600_000_000]  # each frame's stamp
+    assert all(c[2] == 0 for c in calls)  # the frame was not queued yet
+    reader = {c[1] for c in calls}
+    assert decoder_threads and not decoder_threads & reader  # decoded on the worker
+    assert "decode listener" in caplog.text and "listener bug" in caplog.text
 
 
 # -- OpenCV sources ----------------------------------------------------------------------------

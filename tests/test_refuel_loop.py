@@ -258,3 +258,35 @@ def test_no_setpoint_from_stale_telemetry_and_the_first_after_the_gap_is_at_the_
     uav_now = uav_p + [V * sp_t, 0.0, 0.0]
     np.testing.assert_allclose(rec["setpoint"]["position_e"], uav_now, atol=0.3)
     np.testing.assert_allclose(rec["setpoint"]["velocity_e"], [V, 0.0, 0.0], atol=0.3)
+
+
+def test_a_frame_planned_while_it_decodes_gives_the_same_record() -> None:
+    """RefuelLoop.prepare (run while the JPEG decodes) predicts the EKF to the frame's time;
+    the frame uses that plan only when no telemetry came in between, and either way its
+    record is the one an unplanned frame gets."""
+    planned, uav_p, tanker_p = _flying_loop(3000)
+    plain, _, _ = _flying_loop(3000)
+    link = _link()
+
+    def key(rec: dict[str, object]) -> tuple[object, ...]:
+        ekf = rec["ekf"]
+        assert isinstance(ekf, dict)
+        x, P = (np.asarray(ekf[k]).tolist() for k in ("x", "P_diag"))
+        return (np.asarray(rec["P_BR"]).tolist(), x, P, rec["phase"])
+
+    planned.prepare(3_020_000_000)
+    rec = planned.process(link, _frame(3020))
+    assert rec["planned"] is True
+    want = plain.process(link, _frame(3020))
+    assert want["planned"] is False and key(rec) == key(want)
+    # telemetry after the plan: the frame plans again from the updated filter
+    planned.prepare(3_040_000_000)
+    for loop in (planned, plain):
+        _feed(loop, 3040, uav_p, tanker_p)
+    rec = planned.process(link, _frame(3040))
+    assert rec["planned"] is False and key(rec) == key(plain.process(link, _frame(3040)))
+    # a plan for another frame time is not used; nor is a plan without a stamp made
+    planned.prepare(3_100_000_000)
+    assert planned.process(link, _frame(3060))["planned"] is False
+    planned.prepare(None)
+    assert planned._plan is None
