@@ -165,9 +165,9 @@ class MavlinkFrameSource(FrameSource):
     The link's reader thread reassembles JPEGs (:class:`companion.image_rx.ImageAssembler`)
     and decodes each one as soon as its last chunk is in (``cv2.imdecode`` releases the
     GIL, so the main thread runs meanwhile), so that :meth:`read` hands over a ready
-    frame. With decode listeners (:meth:`add_decode_listener`) the decode runs on a worker
-    thread while the reader thread runs them. A frame that fails to decode, or whose size
-    differs from its handshake, is dropped with a log line.
+    frame. Decode listeners (:meth:`add_decode_listener`) run on a worker thread meanwhile.
+    A frame that fails to decode, or whose size differs from its handshake, is dropped with
+    a log line.
     """
 
     TYPES = ("CAMERA_IMAGE_CAPTURED", "DATA_TRANSMISSION_HANDSHAKE", "ENCAPSULATED_DATA")
@@ -179,17 +179,20 @@ class MavlinkFrameSource(FrameSource):
         self._q = _NewestQueue(queue_size, self.dropped)
         self._closed = False
         self._decode_listeners: list[Callable[[int | None], None]] = []
-        self._decoder: ThreadPoolExecutor | None = None  # with listeners: decodes meanwhile
+        self._worker: ThreadPoolExecutor | None = None  # runs the listeners during a decode
         link.add_listener(self.TYPES, self._on_message)
 
     def add_decode_listener(self, fn: Callable[[int | None], None]) -> None:
-        """Call ``fn(stamp_ns)`` (the link's reader thread) for each complete image while its
-        JPEG decodes on a worker thread: work that needs the frame's autopilot time stamp
-        (None if unknown) but not its pixels then overlaps the decode (``cv2.imdecode``
-        releases the GIL), and the frame is queued once both are done. A listener that
-        raises is logged (rate-limited) and the frame goes on."""
-        if self._decoder is None:
-            self._decoder = ThreadPoolExecutor(1, thread_name_prefix="jpeg")
+        """Call ``fn(stamp_ns)`` for each complete image while its JPEG decodes: work that
+        needs the frame's autopilot time stamp (None if unknown) but not its pixels then
+        overlaps the decode, and the frame is queued once both are done.
+
+        The listeners run on a worker thread and the decode on the link's reader thread:
+        ``cv2.imdecode`` releases the GIL as soon as it starts, so the worker runs at once
+        (the other way round the decode would wait for the GIL). A listener that raises is
+        logged (rate-limited) and the frame goes on."""
+        if self._worker is None:
+            self._worker = ThreadPoolExecutor(1, thread_name_prefix="frame-plan")
         self._decode_listeners.append(fn)
 
     def _on_message(self, sample: TelemetrySample) -> None:
@@ -203,25 +206,27 @@ class MavlinkFrameSource(FrameSource):
         else:
             stamp = self.link.timebase.now_ns(img.rx_ns)  # no announcement: estimated
         index = img.image_index if img.image_index is not None else self.assembler.completed - 1
-        raw = self._decode_meanwhile(img.jpeg, stamp)
+        listening = None
+        if self._worker is not None:
+            try:
+                listening = self._worker.submit(self._run_listeners, stamp)
+            except RuntimeError:  # shut down (closing): run them here
+                listening = None
+        raw = _imdecode(img.jpeg)
+        if listening is not None:
+            listening.result()
+        elif self._decode_listeners:
+            self._run_listeners(stamp)
         frame = self._frame(img, raw, stamp, index)
         if frame is not None:
             self._q.put(frame)
 
-    def _decode_meanwhile(self, jpeg: bytes, stamp: int | None) -> np.ndarray | None:
-        """The decoded JPEG, with the decode listeners run while it decodes."""
-        pending = None
-        if self._decoder is not None:
-            try:
-                pending = self._decoder.submit(_imdecode, jpeg)
-            except RuntimeError:  # shut down (closing): decode here
-                pending = None
+    def _run_listeners(self, stamp: int | None) -> None:
         for fn in self._decode_listeners:
             try:
                 fn(stamp)
-            except Exception as exc:
+            except Exception as exc:  # a listener must not cost the frame
                 self._rlog.warning("listener", "frames: decode listener %r failed: %r", fn, exc)
-        return pending.result() if pending is not None else _imdecode(jpeg)
 
     def read(self, timeout_s: float) -> Frame | None:
         """The next decoded frame (see :class:`FrameSource`)."""
@@ -251,8 +256,8 @@ class MavlinkFrameSource(FrameSource):
     def close(self) -> None:
         """Stop taking messages (the link stays open: it is not ours)."""
         self._closed = True
-        if self._decoder is not None:
-            self._decoder.shutdown(wait=False)
+        if self._worker is not None:
+            self._worker.shutdown(wait=False)
 
 
 def _imdecode(jpeg: bytes) -> np.ndarray | None:

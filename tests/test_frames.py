@@ -222,7 +222,7 @@ def test_decode_listeners_run_while_the_frame_decodes(
     calls: list[tuple[int | None, str, int]] = []
 
     def listener(stamp_ns: int | None) -> None:
-        # before the frame is queued, on the reader thread, the decode on another thread
+        # before the frame is queued, on a worker thread, while the reader thread decodes
         calls.append((stamp_ns, threading.current_thread().name, src._q.q.qsize()))
 
     def broken(stamp_ns: int | None) -> None:
@@ -250,8 +250,8 @@ def test_decode_listeners_run_while_the_frame_decodes(
         frames_module._imdecode = real
     assert [c[0] for c in calls] == [500_000_000, 600_000_000]  # each frame's stamp
     assert all(c[2] == 0 for c in calls)  # the frame was not queued yet
-    reader = {c[1] for c in calls}
-    assert decoder_threads and not decoder_threads & reader  # decoded on the worker
+    reader = {c[1] for c in calls}  # the listeners' thread
+    assert decoder_threads and not decoder_threads & reader  # not on the decoding thread
     assert "decode listener" in caplog.text and "listener bug" in caplog.text
 
 

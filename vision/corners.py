@@ -59,7 +59,7 @@ _REFINES = ("parabola", "vertex", "none")
 _DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 _BORDER = cv2.BORDER_REFLECT_101
 _TRUNCATE = 3.0  # Gaussian kernels are cut at 3 sigma
-_BLOCK_PIXELS = 80_000  # pixels per block of rows shared among threads (4 at 640x480)
+_BLOCK_PIXELS = 80_000  # about the pixels per block of rows shared among threads (4 at 640x480)
 _WINDOW = 2  # half-size of the thesis' 5x5 descriptor window, pixels
 # Responses below (_FLOOR_REL * peak intensity)^p (p = 4 Harris, 2 Noble) are float32
 # rounding noise of the filters (about 1e-6 grey levels per pixel), never corners.
@@ -129,8 +129,8 @@ def _to_gray(img: np.ndarray) -> np.ndarray:
     """Grey image for the response: uint8/uint16/float32 as is (OpenCV filters take them)."""
     if img.dtype == np.float64:
         img = img.astype(np.float32)
-    if img.ndim == 3:
-        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2GRAY)
+    if img.ndim == 3:  # a region's rows may be strided: OpenCV reads them without a copy
+        return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
     return np.ascontiguousarray(img)
 
 
@@ -310,8 +310,9 @@ def _response(
     OpenCV's separable filters run on one thread (``cv2.cornerHarris`` uses them all), so a
     large frame is cut into blocks of rows that the calling thread and helper threads take
     in turn. A block is read with a halo of ``r_d + r_i`` rows (the two kernel radii), so
-    its rows are exactly those of the whole-frame computation, borders included. There are
-    more blocks than threads so that a helper the OS schedules late just takes fewer.
+    its rows are exactly those of the whole-frame computation, borders included. Blocks are
+    handed out first come, first served, so a helper the OS schedules late just takes fewer
+    (or none: the calling thread does them all).
     ``lo_hi`` (the grey image's min and max) is computed unless the caller has it.
     """
     lo, hi = cv2.minMaxLoc(gray)[:2] if lo_hi is None else lo_hi
@@ -325,7 +326,10 @@ def _response(
     h, w = gray.shape
     halo = _halo(sigma_d, sigma_i)
     threads = cv2.getNumThreads()
-    n = max(1, min(round(h * w / _BLOCK_PIXELS), h // (2 * halo))) if threads > 1 else 1
+    # a multiple of the thread count, so that the threads finish together (3 blocks on 2
+    # threads put 2/3 of the work on one of them)
+    per_thread = max(1, round(h * w / (threads * _BLOCK_PIXELS)))
+    n = max(1, min(threads * per_thread, h // (2 * halo))) if threads > 1 else 1
     if n == 1:
         return cast(F32Array, _cornerness(gray, method, sigma_d, sigma_i, k, eps))
     out = np.empty(gray.shape, dtype=np.float32)
