@@ -17,7 +17,9 @@ from vision.corners import (
     CornerInputError,
     CornerMethod,
     Corners,
-    _cornerness,  # the single-block kernel, to check the blocking
+    _blockwise,  # the row-block driver and the single-block kernels, to check the blocking
+    _cornerness,
+    _local_maxima,
     corner_area,
     corner_hue,
     detect_corners,
@@ -220,6 +222,17 @@ def test_row_blocks_and_threads_equal_whole_frame(one_opencv_thread: None) -> No
     for w, s, p in zip(whole, single, parallel, strict=True):
         np.testing.assert_array_equal(s, w)
         np.testing.assert_array_equal(p, w)
+    # the local maxima computed block by block (each block's response grown by the window)
+    for size in (3, 13, 41):
+        c, maxima = _blockwise(img, "harris", 1.0, 2.0, 0.04, 0.0, None, size)
+        assert maxima is not None
+        np.testing.assert_array_equal(c, whole[0])
+        np.testing.assert_array_equal(maxima, _local_maxima(whole[0], size))
+    parallel_corners = detect_corners(img, min_distance=6)
+    cv2.setNumThreads(1)
+    single_corners = detect_corners(img, min_distance=6)
+    assert len(single_corners) > 50
+    np.testing.assert_array_equal(parallel_corners.points, single_corners.points)
 
 
 def test_input_types_agree() -> None:

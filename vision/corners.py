@@ -305,15 +305,38 @@ def _response(
     eps: float,
     lo_hi: tuple[float, float] | None = None,
 ) -> F32Array:
-    """Cornerness of the whole image, on ``cv2.getNumThreads()`` threads.
+    """Cornerness of the whole image (see :func:`_blockwise`)."""
+    return _blockwise(gray, method, sigma_d, sigma_i, k, eps, lo_hi, 0)[0]
+
+
+def _local_maxima(c: F32Array, size: int) -> NDArray[np.uint8]:
+    """255 where ``c`` is the maximum of its ``size`` x ``size`` window (edges replicated)."""
+    local_max = cv2.dilate(c, np.ones((size, size), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    return cast(NDArray[np.uint8], cv2.compare(c, local_max, cv2.CMP_EQ))
+
+
+def _blockwise(
+    gray: np.ndarray,
+    method: str,
+    sigma_d: float,
+    sigma_i: float,
+    k: float,
+    eps: float,
+    lo_hi: tuple[float, float] | None,
+    nms_size: int,
+) -> tuple[F32Array, NDArray[np.uint8] | None]:
+    """Cornerness of the whole image and, with ``nms_size`` > 0, its local maxima
+    (:func:`_local_maxima`), on ``cv2.getNumThreads()`` threads.
 
     OpenCV's separable filters run on one thread (``cv2.cornerHarris`` uses them all), so a
     large frame is cut into blocks of rows that the calling thread and helper threads take
     in turn. A block is read with a halo of ``r_d + r_i`` rows (the two kernel radii), so
-    its rows are exactly those of the whole-frame computation, borders included. Blocks are
-    handed out first come, first served, so a helper the OS schedules late just takes fewer
-    (or none: the calling thread does them all).
-    ``lo_hi`` (the grey image's min and max) is computed unless the caller has it.
+    its rows are exactly those of the whole-frame computation, borders included; for the
+    maxima its cornerness is computed ``nms_size // 2`` rows further on each side, so they
+    are exact too (the window's replicated border only ever reaches rows outside the
+    block, or the image's own edge). Blocks are handed out first come, first served, so a
+    helper the OS schedules late just takes fewer (or none: the calling thread does them
+    all). ``lo_hi`` (the grey image's min and max) is computed unless the caller has it.
     """
     lo, hi = cv2.minMaxLoc(gray)[:2] if lo_hi is None else lo_hi
     if max(abs(lo), abs(hi)) > _MAX_INTENSITY:
@@ -321,8 +344,9 @@ def _response(
             f"image intensities reach {max(abs(lo), abs(hi)):g}; above {_MAX_INTENSITY:g} the "
             "float32 cornerness (intensity^4) overflows: scale the image down"
         )
-    if lo == hi:  # M = 0 exactly (the filters would leave 1e-6 rounding)
-        return np.zeros(gray.shape, dtype=np.float32)
+    if lo == hi:  # M = 0 exactly (the filters would leave 1e-6 rounding): all maxima
+        flat = np.full(gray.shape, 255, np.uint8) if nms_size else None
+        return np.zeros(gray.shape, dtype=np.float32), flat
     h, w = gray.shape
     halo = _halo(sigma_d, sigma_i)
     threads = cv2.getNumThreads()
@@ -331,8 +355,11 @@ def _response(
     per_thread = max(1, round(h * w / (threads * _BLOCK_PIXELS)))
     n = max(1, min(threads * per_thread, h // (2 * halo))) if threads > 1 else 1
     if n == 1:
-        return cast(F32Array, _cornerness(gray, method, sigma_d, sigma_i, k, eps))
+        c = cast(F32Array, _cornerness(gray, method, sigma_d, sigma_i, k, eps))
+        return c, _local_maxima(c, nms_size) if nms_size else None
     out = np.empty(gray.shape, dtype=np.float32)
+    maxima = np.empty(gray.shape, dtype=np.uint8) if nms_size else None
+    reach = nms_size // 2
     bounds = np.linspace(0, h, n + 1).astype(int)
     blocks = _Blocks(n)
 
@@ -340,9 +367,13 @@ def _response(
         while (i := blocks.take()) is not None:
             try:
                 a, b = int(bounds[i]), int(bounds[i + 1])
-                top, bottom = max(0, a - halo), min(h, b + halo)
+                ca, cb = max(0, a - reach), min(h, b + reach)  # rows the maxima look at
+                top, bottom = max(0, ca - halo), min(h, cb + halo)
                 block = _cornerness(gray[top:bottom], method, sigma_d, sigma_i, k, eps)
-                out[a:b] = block[a - top : b - top]
+                rows = block[ca - top : cb - top]
+                out[a:b] = rows[a - ca : b - ca]
+                if maxima is not None:
+                    maxima[a:b] = _local_maxima(rows, nms_size)[a - ca : b - ca]
             except BaseException as exc:  # handed to the calling thread, re-raised there
                 blocks.finish(exc)
                 return
@@ -358,7 +389,7 @@ def _response(
     blocks.wait()
     if blocks.error is not None:
         raise blocks.error
-    return out
+    return out, maxima
 
 
 def harris_response(
@@ -631,16 +662,16 @@ def detect_corners(
 
     gray = _to_gray(img)
     lo, hi, _, _ = cv2.minMaxLoc(gray)
-    c = _response(gray, method, sd, si, kk, ee, lo_hi=(lo, hi))
+    size = 2 * min_distance + 1
+    c, maxima = _blockwise(gray, method, sd, si, kk, ee, (lo, hi), size)
+    assert maxima is not None
     peak_c = float(c.max())
     floor = (_FLOOR_REL * max(abs(lo), abs(hi), 1.0)) ** (4 if method == "harris" else 2)
     level = max(abs_thr, rel * peak_c, floor)
     if peak_c < level:
         return _empty()
 
-    size = 2 * min_distance + 1
-    local_max = cv2.dilate(c, np.ones((size, size), np.uint8), borderType=cv2.BORDER_REPLICATE)
-    mask = cv2.compare(c, local_max, cv2.CMP_EQ)  # 255 where C is its window's maximum
+    mask = maxima  # 255 where C is its window's maximum
     cv2.bitwise_and(mask, (c >= level).view(np.uint8), dst=mask)  # 1 where also >= level
     found = cv2.findNonZero(mask)  # raster order
     if found is None:
