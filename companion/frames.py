@@ -83,6 +83,9 @@ class Frame:
         Local monotonic times when the frame left the source's queue and when its image
         was decoded (None where the source has no such stage); the service puts them in
         the frame record's ``timings_ms`` (:meth:`companion.service.Service.process_frame`).
+    decode_ns : int or None, ns
+        How long the JPEG decode itself took (``mavlink:``), in the record as ``decode``:
+        a measure of the machine's speed at that moment, beside the latency.
     """
 
     image: NDArray[np.uint8]
@@ -91,6 +94,7 @@ class Frame:
     rx_ns: int
     dequeued_ns: int | None = None
     decoded_ns: int | None = None
+    decode_ns: int | None = None
 
 
 def as_bgr(image: NDArray[Any]) -> NDArray[np.uint8] | None:
@@ -212,14 +216,16 @@ class MavlinkFrameSource(FrameSource):
                 listening = self._worker.submit(self._run_listeners, stamp)
             except RuntimeError:  # shut down (closing): run them here
                 listening = None
+        t_decode = time.monotonic_ns()
         raw = _imdecode(img.jpeg)
+        decode_ns = time.monotonic_ns() - t_decode
         if listening is not None:
             listening.result()
         elif self._decode_listeners:
             self._run_listeners(stamp)
         frame = self._frame(img, raw, stamp, index)
         if frame is not None:
-            self._q.put(frame)
+            self._q.put(dataclasses.replace(frame, decode_ns=decode_ns))
 
     def _run_listeners(self, stamp: int | None) -> None:
         for fn in self._decode_listeners:

@@ -386,6 +386,8 @@ class Service:
         sent = self._setpoint_sent_ns(link, submitted)
         timings = dict(record.get("timings_ms") or {})
         timings["hook"] = (t1 - t0) / 1e6
+        if frame.decode_ns is not None:
+            timings["decode"] = frame.decode_ns / 1e6
         for key, ns in (
             ("rx_dequeued", frame.dequeued_ns),
             ("rx_decoded", frame.decoded_ns),
