@@ -308,7 +308,7 @@ def run_demo(args: argparse.Namespace) -> int:
 # -- scoring -------------------------------------------------------------------------------
 _LATENCY_STAGES = (
     "decode", "rx_decoded", "rx_dequeued", "rx_hook", "rx_sent", "corners", "match", "pose",
-    "refuel", "loop_predict", "loop_chain", "loop_fuse", "loop_guide", "loop_send",
+    "refuel", "plan", "loop_predict", "loop_chain", "loop_fuse", "loop_guide", "loop_send",
 )  # fmt: skip
 
 

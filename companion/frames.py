@@ -187,14 +187,16 @@ class MavlinkFrameSource(FrameSource):
         link.add_listener(self.TYPES, self._on_message)
 
     def add_decode_listener(self, fn: Callable[[int | None], None]) -> None:
-        """Call ``fn(stamp_ns)`` for each complete image while its JPEG decodes: work that
+        """Call ``fn(stamp_ns)`` for each complete image as its JPEG decodes: work that
         needs the frame's autopilot time stamp (None if unknown) but not its pixels then
-        overlaps the decode, and the frame is queued once both are done.
+        overlaps the decode.
 
-        The listeners run on a worker thread and the decode on the link's reader thread:
-        ``cv2.imdecode`` releases the GIL as soon as it starts, so the worker runs at once
-        (the other way round the decode would wait for the GIL). A listener that raises is
-        logged (rate-limited) and the frame goes on."""
+        The listeners run on a worker thread, in order, and the decode on the link's reader
+        thread (``cv2.imdecode`` releases the GIL as soon as it starts, so the worker runs
+        at once; the other way round the decode would wait for the GIL). The frame is
+        queued when decoded, without waiting for them: a consumer that needs their result
+        synchronizes with them itself (:meth:`companion.refuel.RefuelLoop.prepare` holds
+        the loop's lock). A listener that raises is logged (rate-limited)."""
         if self._worker is None:
             self._worker = ThreadPoolExecutor(1, thread_name_prefix="frame-plan")
         self._decode_listeners.append(fn)
@@ -210,19 +212,14 @@ class MavlinkFrameSource(FrameSource):
         else:
             stamp = self.link.timebase.now_ns(img.rx_ns)  # no announcement: estimated
         index = img.image_index if img.image_index is not None else self.assembler.completed - 1
-        listening = None
         if self._worker is not None:
             try:
-                listening = self._worker.submit(self._run_listeners, stamp)
-            except RuntimeError:  # shut down (closing): run them here
-                listening = None
+                self._worker.submit(self._run_listeners, stamp)
+            except RuntimeError:  # shut down (closing): no listeners now
+                pass
         t_decode = time.monotonic_ns()
         raw = _imdecode(img.jpeg)
         decode_ns = time.monotonic_ns() - t_decode
-        if listening is not None:
-            listening.result()
-        elif self._decode_listeners:
-            self._run_listeners(stamp)
         frame = self._frame(img, raw, stamp, index)
         if frame is not None:
             self._q.put(dataclasses.replace(frame, decode_ns=decode_ns))

@@ -270,6 +270,7 @@ class _FramePlan:
     uav: BodyState  # the EKF's predicted state
     C_T_T_pred: FloatArray
     chain: ChainPlan | None
+    ms: float  # how long planning took (with the wait for the loop's lock)
 
     def valid_for(self, t_frame: float, drained: int) -> bool:
         """For the frame at ``t_frame`` with no telemetry taken since."""
@@ -474,11 +475,15 @@ class RefuelLoop:
 
     def prepare(self, stamp_ns: int | None) -> None:
         """Plan the frame stamped ``stamp_ns`` (autopilot ns) while its JPEG decodes
-        (:meth:`companion.frames.MavlinkFrameSource.add_decode_listener`, reader thread):
+        (:meth:`companion.frames.MavlinkFrameSource.add_decode_listener`, a worker thread):
         the EKF prediction to its time, the predicted ``C_T_T`` and the chain's
         :meth:`~companion.chain.RefuelChain.prepare`. The decode releases the GIL, so this
-        Python work comes off the frame's latency. The frame uses the plan only if no
-        telemetry was taken in between (else it plans again, the same way)."""
+        Python work comes off the frame's latency. Planning holds the loop's lock, so a
+        frame that arrives meanwhile waits for the plan; the frame uses it only if no
+        telemetry was taken in between (else it plans again, the same way), and plans
+        itself if the plan has not started (a plan for a frame already processed is
+        dropped by the next one)."""
+        t0 = time.perf_counter()
         with self._lock:
             self._plan = None
             ekf = self.ekf
@@ -489,19 +494,19 @@ class RefuelLoop:
                 return  # the autopilot rebooted: the frame restarts the filter
             if self._stale_telemetry(t_frame) is not None:
                 return
-            self._plan = self._plan_locked(ekf, t_frame)
+            self._plan = self._plan_locked(ekf, t_frame, t0)
 
-    def _plan_locked(self, ekf: RefuelEkf, t_frame: float) -> _FramePlan:
+    def _plan_locked(self, ekf: RefuelEkf, t_frame: float, t0: float) -> _FramePlan:
         """The EKF predicted to ``t_frame``, the UAV state and ``C_T_T`` it predicts, the
-        chain's plan from them."""
+        chain's plan from them (``t0``: ``perf_counter`` at the start, for its time)."""
         ekf.predict_to(t_frame)
         uav = self.uav_state()
         tanker_ref = self.tanker.at(ekf.t_s)
         assert uav is not None and tanker_ref is not None
         C_T_T_pred = self.C_T_U @ invert_transform(uav.E_T_B) @ tanker_ref.E_T_B
-        return _FramePlan(
-            t_frame, self._drained, uav, C_T_T_pred, self.chain.prepare(t_frame, C_T_T_pred)
-        )
+        chain = self.chain.prepare(t_frame, C_T_T_pred)
+        ms = (time.perf_counter() - t0) * 1e3
+        return _FramePlan(t_frame, self._drained, uav, C_T_T_pred, chain, ms)
 
     def process(self, link: Link, frame: Frame) -> dict[str, Any]:
         """Run one frame through the loop; returns its frame-log fields."""
@@ -543,8 +548,10 @@ class RefuelLoop:
             return rec
         plan, self._plan = self._plan, None
         rec["planned"] = plan is not None and plan.valid_for(t_frame, self._drained)
-        if plan is None or not rec["planned"]:
-            plan = self._plan_locked(ekf, t_frame)
+        if plan is not None and rec["planned"]:
+            plan_ms = {"plan": plan.ms}  # while the frame decoded
+        else:
+            plan, plan_ms = self._plan_locked(ekf, t_frame, time.perf_counter()), {}
         uav_f = plan.uav  # the predicted state, for the shadow figures after the setpoint
         stages = {"predict": time.perf_counter()}
         res = self.chain.process(frame.image, t_frame, plan.C_T_T_pred, plan.chain)
@@ -628,6 +635,7 @@ class RefuelLoop:
             timings_ms={
                 **res.timings_ms,
                 **_stage_ms(t0, stages),
+                **plan_ms,
                 "refuel": (time.perf_counter() - t0) * 1e3,
             },
             corners={"n": res.n_corners},

@@ -219,11 +219,13 @@ def test_decode_listeners_run_while_the_frame_decodes(
 ) -> None:
     cam, link, src = camera_link
     assert isinstance(src, MavlinkFrameSource)
-    calls: list[tuple[int | None, str, int]] = []
+    calls: list[tuple[int | None, str]] = []
+    done = threading.Semaphore(0)
 
     def listener(stamp_ns: int | None) -> None:
-        # before the frame is queued, on a worker thread, while the reader thread decodes
-        calls.append((stamp_ns, threading.current_thread().name, src._q.q.qsize()))
+        # on a worker thread, while the reader thread decodes
+        calls.append((stamp_ns, threading.current_thread().name))
+        done.release()
 
     def broken(stamp_ns: int | None) -> None:
         raise RuntimeError("listener bug")
@@ -248,8 +250,8 @@ def test_decode_listeners_run_while_the_frame_decodes(
             assert np.array_equal(frame.image, expected)
     finally:
         frames_module._imdecode = real
-    assert [c[0] for c in calls] == [500_000_000, 600_000_000]  # each frame's stamp
-    assert all(c[2] == 0 for c in calls)  # the frame was not queued yet
+    assert done.acquire(timeout=3.0) and done.acquire(timeout=3.0)
+    assert [c[0] for c in calls] == [500_000_000, 600_000_000]  # each frame's stamp, in order
     reader = {c[1] for c in calls}  # the listeners' thread
     assert decoder_threads and not decoder_threads & reader  # not on the decoding thread
     assert "decode listener" in caplog.text and "listener bug" in caplog.text
