@@ -29,9 +29,9 @@ Every random source is seeded from the one ``seed`` (JSBSim's turbulence generat
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -126,6 +126,22 @@ def seed_for(seed: int, index: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0] >> 1)
 
 
+class _Bound(NamedTuple):
+    """An autopilot with its optional protocol methods, looked up once (not every step).
+
+    :meth:`World.step` keeps one per vehicle and builds it again when the vehicle's
+    ``autopilot`` is another object.
+    """
+
+    autopilot: Autopilot
+    held_commands: Callable[[float], Mapping[str, float] | None] | None
+    update_flight: Callable[[float, FlightState], Mapping[str, float]] | None
+
+    @classmethod
+    def of(cls, ap: Autopilot) -> _Bound:
+        return cls(ap, getattr(ap, "held_commands", None), getattr(ap, "update_flight", None))
+
+
 @dataclass
 class Vehicle:
     """One aircraft in the world with its optional autopilot and last trim."""
@@ -195,7 +211,9 @@ class World:
             None if receptacle_u is None else np.asarray(receptacle_u, dtype=np.float64)
         )
         self._states: dict[int, AircraftState] = {}
+        self._flights: dict[int, FlightState] = {}
         self._applied: dict[int, Mapping[str, float]] = {}  # last commands set, by vehicle
+        self._bound: dict[int, _Bound] = {}  # each vehicle's autopilot methods, by vehicle
 
     # -- composition ----------------------------------------------------------------------
     @property
@@ -220,6 +238,7 @@ class World:
         v = Vehicle(ac, tr, autopilot)
         self.intruders.append(v)
         self._states.clear()
+        self._flights.clear()
         return v
 
     # -- time and state -------------------------------------------------------------------
@@ -242,6 +261,22 @@ class World:
             self._states[key] = st
         return st
 
+    def flight_state(self, vehicle: Vehicle) -> FlightState:
+        """Current flight variables of a vehicle (:class:`sitl.state.FlightState`), cached
+        until the next step: the cached snapshot's floats if :meth:`state` was read this step,
+        else ``Aircraft.flight_state()`` (the same floats, bit for bit, without the snapshot).
+
+        The autopilot laws, a setpoint stream and a datalink pose may all read the tanker at
+        the same step; they share one read.
+        """
+        key = id(vehicle)
+        f = self._flights.get(key)
+        if f is None:
+            st = self._states.get(key)
+            f = vehicle.aircraft.flight_state() if st is None else st.flight_state()
+            self._flights[key] = f
+        return f
+
     def tanker_state(self) -> AircraftState:
         """Current tanker state."""
         return self.state(self.tanker)
@@ -258,25 +293,25 @@ class World:
     # -- stepping -------------------------------------------------------------------------
     def step(self) -> None:
         """Advance the world by one 1/120 s step (autopilots, wake, aircraft, boom)."""
-        t = self.time_s
+        t = self._n_steps * DT_S  # time_s
         vehicles = self.vehicles
-        applied = self._applied
+        applied, bound = self._applied, self._bound
         for v in vehicles:
             ap = v.autopilot
             if ap is None:
                 continue
             key = id(v)
-            hold = getattr(ap, "held_commands", None)
+            b = bound.get(key)
+            if b is None or b.autopilot is not ap:
+                b = bound[key] = _Bound.of(ap)
+            hold = b.held_commands
             cmd = hold(t) if hold is not None else None
             if cmd is None:
-                update_flight = getattr(ap, "update_flight", None)
+                update_flight = b.update_flight
                 if update_flight is None:
                     cmd = ap.update(t, self.state(v))
                 else:  # the floats it reads, without building the snapshot (unless cached)
-                    st = self._states.get(key)
-                    cmd = update_flight(
-                        t, v.aircraft.flight_state() if st is None else st.flight_state()
-                    )
+                    cmd = update_flight(t, self.flight_state(v))
             elif applied.get(key) is cmd:
                 continue  # the same commands are already set: no state read, no set
             v.aircraft.set_controls(cmd)
@@ -287,6 +322,7 @@ class World:
         for v in vehicles:
             v.aircraft.step()
         self._states.clear()
+        self._flights.clear()
         self._n_steps += 1
         if boom_inputs is not None:
             self.boom.step(DT_S, **boom_inputs)

@@ -180,6 +180,37 @@ def test_flight_autopilots_fly_as_through_the_snapshot() -> None:
     np.testing.assert_array_equal(trajectories[0], trajectories[1])
 
 
+def test_flight_state_is_read_once_per_step_and_equals_the_snapshot() -> None:
+    w = World(WorldConfig(turbulence="light"))
+    w.run(0.1)
+    f = w.flight_state(w.tanker)
+    assert w.flight_state(w.tanker) is f  # one read per step, shared
+    assert tuple(f) == tuple(w.tanker.aircraft.flight_state())
+    assert tuple(f) == tuple(w.tanker_state().flight_state())  # bit for bit
+    w.step()
+    g = w.flight_state(w.tanker)
+    assert g is not f and g.x_m != f.x_m  # a new read after the step
+    st = w.uav_state()  # a cached snapshot supplies the floats
+    assert tuple(w.flight_state(w.uav)) == tuple(st.flight_state())
+
+
+def test_a_reassigned_autopilot_takes_over_at_the_next_step() -> None:
+    """The world looks an autopilot's methods up once; another object (a different
+    autopilot, or one without held_commands) is looked up again."""
+    w = World()
+    first = HoldingPitchFlap(w.uav.trim.controls, -0.01)
+    w.uav.autopilot = first
+    w.run(0.05)
+    second = ConstantPitchFlap(w.uav.trim.controls, 0.01)  # update() only
+    w.uav.autopilot = second
+    w.run(0.05)
+    assert len(first.calls) == 6 and len(second.calls) == 6
+    assert w.uav_state().commands["pf"] == pytest.approx(w.uav.trim.controls["pf"] + 0.01)
+    w.uav.autopilot = None
+    w.run(0.05)
+    assert len(second.calls) == 6
+
+
 def test_intruder_is_trimmed_and_stepped() -> None:
     w = World()
     v = w.add_intruder([2000.0, 500.0, -6100.0], heading_rad=3.0, mach=0.6)

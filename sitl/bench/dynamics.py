@@ -66,8 +66,9 @@ def _autopilots(world: World) -> tuple[Autopilot | None, Callable[[int], None] |
     """The UAV guided autopilot holding pre-contact (with its 10 Hz setpoint feed), if any.
 
     Returns the autopilot and a per-step hook that submits the setpoint stream. The datalink
-    pose and the stream read the tanker's ``Aircraft.flight_state()`` (its snapshot's floats,
-    bit for bit, at a fraction of the cost).
+    pose and the stream read the tanker's ``World.flight_state`` (its snapshot's floats, bit
+    for bit, at a fraction of the cost, read once per step for the stream, the pose and the
+    tanker's law).
     """
     factory = _optional("sitl.autopilot_uav", "guided_autopilot_for")
     setpoints = importlib.import_module("sitl.setpoints") if factory is not None else None
@@ -79,10 +80,10 @@ def _autopilots(world: World) -> tuple[Autopilot | None, Callable[[int], None] |
         MACH, tr.altitude_m, tr.heading_rad, np.asarray(tr.state.position_ned_m)[:2]
     )
 
-    tanker = world.tanker.aircraft
+    tanker = world.tanker
 
     def tanker_pose() -> Any:
-        f = tanker.flight_state()  # the tanker state's floats, without the snapshot
+        f = world.flight_state(tanker)  # the tanker state's floats, without the snapshot
         return setpoints.TankerPose(f[9:12], f[12:15], f.psi_rad, f.theta_rad, f.phi_rad)
 
     ap = factory(probe, probe_trim, tanker_pose)
@@ -90,7 +91,7 @@ def _autopilots(world: World) -> tuple[Autopilot | None, Callable[[int], None] |
 
     def feed(k: int) -> None:
         if k % SETPOINT_PERIOD_STEPS == 0:
-            f = tanker.flight_state()
+            f = world.flight_state(tanker)
             ap.submit(setpoints.Setpoint(world.time_s, np.add(f[9:12], offset), f[12:15]))
 
     return ap, feed
