@@ -179,7 +179,8 @@ class TankerAutopilot:
             phi - x0[8],
             z - x0[9],
         ]
-        dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
+        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        dt = dt if dt > 0.0 else 0.0  # max(0, dt) by a comparison (cheaper than max)
         self._t_prev = t
         integral = self._integral_l
         if dt > 0.0 and not self._saturated:
@@ -187,9 +188,10 @@ class TankerAutopilot:
             integral = [i_v + dx[0] * dt, i_psi + dx[6] * dt, i_z + dx[9] * dt]
             self._integral_l = integral
         # the gain product's operand packed straight into its preallocated array (under half
-        # the cost of filling it from a list); u = u0 - K x subtracted in Python floats
+        # the cost of filling it from a list); u = u0 - K x subtracted in Python floats;
+        # ndarray.dot is np.dot without its Python-level dispatch wrapper
         self._pack_x(self._x_buf, 0, *dx, *integral)
-        kx = np.dot(self.K, self._x, out=self._u).tolist()
+        kx = self.K.dot(self._x, out=self._u).tolist()
         u = list(map(operator.sub, self._u0_l, kx))
         step = self.config.rate_per_s * dt if dt > 0.0 else math.inf
         u_lim: list[float] = []

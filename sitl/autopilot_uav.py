@@ -122,11 +122,6 @@ def _clip(x: float, limit: float) -> float:
     return limit if x > limit else (-limit if x < -limit else x)
 
 
-def _lag_step(a: float, c: float, k: float) -> float:
-    """A first-order lag's output ``a`` after a step towards its input ``c`` (factor ``k``)."""
-    return a + (c - a) * k
-
-
 @dataclass(frozen=True)
 class Mixer:
     """Virtual control inputs of the design and their mixing onto the aircraft's controls.
@@ -918,7 +913,8 @@ class UavGuidedAutopilot:
             beta = math.asin(_clip(v_b / (V if V > 1e-9 else 1e-9), 1.0))
         else:
             V, alpha, beta = V_air, alpha_air, beta_air
-        dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
+        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        dt = dt if dt > 0.0 else 0.0  # max(0, dt) by a comparison (cheaper than max)
         self._t_prev = t
         (tx, ty, tz), (tvx, tvy, tvz), (tax, tay, taz) = self._current_target(t, px, py, pz)
         dv_max, a_max = cfg.max_velocity_error_mps, cfg.max_accel_mps2
@@ -961,7 +957,9 @@ class UavGuidedAutopilot:
                 if len(self._decay) > 64:
                     self._decay.clear()
                 decay = self._decay[dt] = (1.0 - np.exp(-dt / self._lag)).tolist()
-            u_act = list(map(_lag_step, u_act, u_prev, decay))
+            # a first-order lag's output a after a step towards its input c (factor k); one
+            # comprehension costs less than a function call per input
+            u_act = [a + (c - a) * k for a, c, k in zip(u_act, u_prev, decay, strict=True)]
             self._u_act = u_act
         x0 = self._x0
         # y written straight into the gain product's preallocated operand (struct packing
@@ -997,8 +995,8 @@ class UavGuidedAutopilot:
             gz,
         )
         # K_y y, into a preallocated result; w0 is added below (and the sum negated: the
-        # commanded rates)
-        w = np.dot(self._K_y, self._y, out=self._w).tolist()
+        # commanded rates). ndarray.dot is np.dot without its Python-level dispatch wrapper.
+        w = self._K_y.dot(self._y, out=self._w).tolist()
         u_lim: list[float] = []
         u_pos: list[float] = []  # max(u, 0)
         saturated: list[bool] = []

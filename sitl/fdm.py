@@ -255,6 +255,7 @@ _STATE_SCALE = tuple(s for _, s in _STATE_PROPS)
 _GET_DOUBLE = jsbsim.FGPropertyNode.get_double_value  # unbound: map() over the state nodes
 _N_STATE = len(_STATE_PROPS)
 _N_FLIGHT = 18  # the _STATE_PROPS read by Aircraft.flight_state(): V .. body velocity
+_TUPLE_NEW = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -510,25 +511,30 @@ class Aircraft:
         v = list(map(_GET_DOUBLE, self._flight_nodes))
         lat, lon, h = v[9], v[10], v[11] * FT_M
         o = self.origin
-        return FlightState(
-            v[0] * FT_M,
-            v[1],
-            v[2],
-            v[3],
-            v[4],
-            v[5],
-            math.remainder(v[6], _TWO_PI),  # psi wrapped to [-pi, pi]
-            v[7],
-            v[8],
-            (lat - o.lat_rad) * (o.m0 + h),
-            (lon - o.lon_rad) * (o.n0 + h) * o.cos_lat,
-            o.alt_m - h,
-            v[12] * FT_M,
-            v[13] * FT_M,
-            v[14] * FT_M,
-            v[15] * FT_M,
-            v[16] * FT_M,
-            v[17] * FT_M,
+        # tuple.__new__ on the one tuple: the NamedTuple's generated __new__ is a Python call
+        # with 18 arguments that only does the same
+        return _TUPLE_NEW(
+            FlightState,
+            (
+                v[0] * FT_M,
+                v[1],
+                v[2],
+                v[3],
+                v[4],
+                v[5],
+                math.remainder(v[6], _TWO_PI),  # psi wrapped to [-pi, pi]
+                v[7],
+                v[8],
+                (lat - o.lat_rad) * (o.m0 + h),
+                (lon - o.lon_rad) * (o.n0 + h) * o.cos_lat,
+                o.alt_m - h,
+                v[12] * FT_M,
+                v[13] * FT_M,
+                v[14] * FT_M,
+                v[15] * FT_M,
+                v[16] * FT_M,
+                v[17] * FT_M,
+            ),
         )
 
     # -- trim -----------------------------------------------------------------------------

@@ -70,9 +70,11 @@ class SetpointError(ValueError):
 
 
 def _vec3(value: ArrayLike, name: str) -> FloatArray:
-    v = np.asarray(value, dtype=np.float64).reshape(-1)
-    if v.shape != (3,):
-        raise SetpointError(f"{name} must have 3 components (N, E, D); got {np.shape(value)}")
+    v = np.asarray(value, dtype=np.float64)
+    if v.shape != (3,):  # (the reshape only when needed: a 10 Hz stream builds five of these)
+        v = v.reshape(-1)
+        if v.shape != (3,):
+            raise SetpointError(f"{name} must have 3 components (N, E, D); got {np.shape(value)}")
     return v
 
 
