@@ -349,7 +349,11 @@ class Aircraft:
         self._pos_nodes = [(s.name, self._node(pm, s.pos)) for s in _CONTROLS[name]]
         self._read_nodes = self._state_nodes + [n for _, n in self._pos_nodes]
         self._flight_nodes = self._state_nodes[:_N_FLIGHT]
-        self._cmd_nodes = {s.name: [self._node(pm, c) for c in s.cmd] for s in _CONTROLS[name]}
+        # the command nodes' setters, by control name (a multi-engine throttle has several)
+        self._cmd_set = {
+            s.name: tuple(self._node(pm, c).set_double_value for c in s.cmd)
+            for s in _CONTROLS[name]
+        }
         self._commands: dict[str, float] = {s.name: 0.0 for s in _CONTROLS[name]}
         self.set("simulation/randomseed", int(seed))
         self.set("propulsion/fuel_freeze", 1.0)
@@ -396,9 +400,32 @@ class Aircraft:
         :class:`InvalidControlError` for NaN/inf/non-numbers; nothing is set then.
         Values outside :meth:`control_range` are clipped by the aircraft's FCS.
         """
-        checked: list[tuple[str, float]] = []
+        cmd_set, commands = self._cmd_set, self._commands
+        for key, v in zip(controls, self._checked_values(controls), strict=True):
+            for set_value in cmd_set[key]:
+                set_value(v)
+            commands[key] = v
+
+    def _checked_values(self, controls: Mapping[str, float]) -> list[float]:
+        """The values of ``controls`` as floats, in order, or the error for the first bad entry.
+
+        The autopilots set every control at 60 / 30 Hz, so the usual case is checked in
+        three C-level passes: one conversion of all values, one set inclusion of the names
+        and the finiteness of their sum (inf or NaN if any value is; a finite sum that
+        overflows only takes the slow path). When one of them fails, the check per name
+        runs: it raises the error naming the first bad entry (or, after an overflowing sum,
+        passes the same values).
+        """
+        try:
+            values = list(map(float, controls.values()))
+        except (TypeError, ValueError):
+            pass
+        else:
+            if controls.keys() <= self._cmd_set.keys() and math.isfinite(sum(values)):
+                return values
+        checked: list[float] = []
         for key, value in controls.items():
-            if key not in self._cmd_nodes:
+            if key not in self._cmd_set:
                 raise UnknownControlError(
                     f"{self.name} has no control {key!r}; known: {list(self._specs)}"
                 )
@@ -410,12 +437,8 @@ class Aircraft:
                 ) from None
             if not math.isfinite(v):
                 raise InvalidControlError(f"control {key!r} must be finite, got {v}")
-            checked.append((key, v))
-        commands = self._commands
-        for key, v in checked:
-            for node in self._cmd_nodes[key]:
-                node.set_double_value(v)
-            commands[key] = v
+            checked.append(v)
+        return checked
 
     def set_wind_ned(self, wind_ned_mps: ArrayLike) -> None:
         """Steady wind (air-mass velocity) at the aircraft, NED, m/s, shape (3,).

@@ -175,6 +175,40 @@ def test_unknown_and_nan_controls_refused(ice: Aircraft) -> None:
     assert issubclass(InvalidControlError, ValueError)
 
 
+@pytest.mark.parametrize(
+    ("controls", "error", "match"),
+    [
+        ({"tee_r": 0.1, "elevator": 0.2}, UnknownControlError, "'elevator'"),
+        ({"elevator": 0.2, "pf": float("nan")}, UnknownControlError, "'elevator'"),
+        ({"pf": float("nan"), "elevator": 0.2}, InvalidControlError, "'pf'.*nan"),
+        ({"tee_r": 0.1, "pf": float("inf"), "tee_l": -float("inf")}, InvalidControlError, "'pf'"),
+        ({"throttle": 0.5, "tee_l": "abc", "pf": float("nan")}, InvalidControlError, "'abc'"),
+        ({"throttle": None}, InvalidControlError, "None"),
+    ],
+)
+def test_set_controls_fast_check_raises_the_per_name_error(
+    ice: Aircraft, controls: dict[str, object], error: type, match: str
+) -> None:
+    """The one-pass check of set_controls refuses exactly what the check per name refuses,
+    with the error naming the first bad entry, and sets nothing."""
+    before = dict(ice.state().commands)
+    with pytest.raises(error, match=match):
+        ice.set_controls(controls)  # type: ignore[arg-type]
+    assert dict(ice.state().commands) == before
+
+
+def test_set_controls_accepts_what_the_per_name_check_accepts() -> None:
+    """Values whose sum overflows (finite each) and numbers of other types (as float())
+    pass, through the per-name check, and are set."""
+    ac = Aircraft("ICE101")
+    ac.trim(0.65, 6000.0)
+    ac.set_controls({"tee_r": 1e308, "tee_l": 1e308, "pf": np.float32(0.25), "throttle": 1})
+    cmd = ac.state().commands
+    assert cmd["tee_r"] == 1e308 and cmd["tee_l"] == 1e308
+    assert cmd["pf"] == 0.25 and type(cmd["pf"]) is float and cmd["throttle"] == 1.0
+    assert ac.get("fcs/tee-r-cmd-norm") == 1e308 and ac.get("fcs/pf-cmd-norm") == 0.25
+
+
 def test_bad_inputs_refused(ice: Aircraft) -> None:
     with pytest.raises(FdmError, match="B52"):
         Aircraft("B52")
