@@ -803,11 +803,13 @@ class UavGuidedAutopilot:
             dp = [p_old[0] - p[0], p_old[1] - p[1], p_old[2] - p[2]]
             if d0 > 0.0:  # small jumps at once, large ones with the full time constant
                 norm = math.sqrt(dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2])
-                tau *= min(1.0, max(0.0, norm / d0 - 1.0))
+                f = norm / d0 - 1.0
+                tau *= 1.0 if f > 1.0 else (f if f > 0.0 else 0.0)  # clipped to [0, 1]
             self._target = _Target(sp.time_s, p, v, a, dp, tau)
         else:
             self._target = _Target(sp.time_s, p, v, a)
-        self._rel_hold = np.subtract(p, tanker.position_e)
+        tx, ty, tz = tanker.position_e.tolist()
+        self._rel_hold = np.array([p[0] - tx, p[1] - ty, p[2] - tz])  # p - p_tanker
         self._t_last_sp = sp.time_s
         if self.timed_out:
             log.info(

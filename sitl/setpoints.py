@@ -106,9 +106,11 @@ class Setpoint:
         object.__setattr__(self, "position_e", _vec3(self.position_e, "position_e"))
         object.__setattr__(self, "velocity_e", _vec3(self.velocity_e, "velocity_e"))
         object.__setattr__(self, "acceleration_e", _vec3(self.acceleration_e, "acceleration_e"))
-        if isinstance(self.type_mask, bool) or not isinstance(self.type_mask, int | np.integer):
-            raise SetpointError(f"type_mask must be an integer; got {self.type_mask!r}")
-        object.__setattr__(self, "type_mask", int(self.type_mask))
+        m = self.type_mask
+        if type(m) is not int:  # (a plain int, the usual case, needs neither test)
+            if isinstance(m, bool) or not isinstance(m, int | np.integer):
+                raise SetpointError(f"type_mask must be an integer; got {m!r}")
+            object.__setattr__(self, "type_mask", int(m))
 
     @property
     def uses_position(self) -> np.ndarray:
@@ -131,6 +133,13 @@ _MASKS = tuple(np.array([not (g >> i) & 1 for i in range(3)], dtype=bool) for g 
 
 
 _USED = tuple(tuple(bool(x) for x in mask) for mask in _MASKS)  # the same, as Python bools
+_ALL_USED = _USED[0]
+
+
+def _pick(vec: list[float], used: tuple[bool, ...]) -> list[float]:
+    """The used components of a 3-vector (the vector itself when all three are used, as in
+    the companion's stream: no compress and no new list)."""
+    return vec if used is _ALL_USED else list(compress(vec, used))
 
 
 def _used_mask(type_mask: int, shift: int) -> np.ndarray:
@@ -260,31 +269,32 @@ def validate_setpoint(sp: Setpoint, tanker: TankerPose, limits: SetpointLimits) 
     if (m & 0x1FF) == 0x1FF:  # position, velocity and acceleration all ignored
         return Refusal(RefusalReason.BAD_TYPE_MASK, f"type_mask {m} ignores every field")
     # 3-vectors: Python floats cost a fraction of numpy's small-array calls here, and the
-    # used components are picked by itertools.compress (no generator frames)
+    # used components are picked by itertools.compress (no generator frames; _pick)
     up, uv, ua = _USED[m & 7], _USED[(m >> 3) & 7], _USED[(m >> 6) & 7]
     pos, vel, acc = sp.position_e.tolist(), sp.velocity_e.tolist(), sp.acceleration_e.tolist()
-    for name, vec, used in (
-        ("position_e", pos, up),
-        ("velocity_e", vel, uv),
-        ("acceleration_e", acc, ua),
+    pos_u, vel_u, acc_u = _pick(pos, up), _pick(vel, uv), _pick(acc, ua)
+    for name, vec, vec_u in (
+        ("position_e", pos, pos_u),
+        ("velocity_e", vel, vel_u),
+        ("acceleration_e", acc, acc_u),
     ):
-        if not all(map(math.isfinite, compress(vec, used))):
+        if not all(map(math.isfinite, vec_u)):
             return Refusal(RefusalReason.NON_FINITE, f"{name} = {vec} is not finite")
     tp, tv = tanker.position_e.tolist(), tanker.velocity_e.tolist()
-    dist = math.dist(list(compress(pos, up)), list(compress(tp, up)))
+    dist = math.dist(pos_u, _pick(tp, up))
     if dist > limits.max_range_m:
         return Refusal(
             RefusalReason.POSITION_OUT_OF_RANGE,
             f"position_e = {pos} is {dist:.1f} m from the tanker (limit {limits.max_range_m:g} m)",
         )
-    speed = math.dist(list(compress(vel, uv)), list(compress(tv, uv)))
+    speed = math.dist(vel_u, _pick(tv, uv))
     if speed > limits.max_relative_speed_mps:
         return Refusal(
             RefusalReason.VELOCITY_OUT_OF_RANGE,
             f"velocity_e = {vel} differs from the tanker's by "
             f"{speed:.2f} m/s (limit {limits.max_relative_speed_mps:g} m/s)",
         )
-    acc_norm = math.hypot(*compress(acc, ua))
+    acc_norm = math.hypot(*acc_u)
     if acc_norm > limits.max_acceleration_mps2:
         return Refusal(
             RefusalReason.ACCELERATION_OUT_OF_RANGE,

@@ -137,6 +137,44 @@ def test_validate_accepts_refueling_window_and_ignores_masked_nan() -> None:
     assert validate_setpoint(sp, tk, lim) is None
 
 
+_VALIDATION_CASES = [
+    Setpoint(0.0, [-27.2, 0.0, 7.9], [200.0, 0, 0]),
+    Setpoint(0.0, [-50.0, 0.0, 10.0], [205.0, 1.0, -0.5], [0.3, -0.2, 0.1]),
+    Setpoint(0.0, [np.nan, 0.0, 20.0]),
+    Setpoint(0.0, [-50.0, 0.0, 20.0], [np.inf, 0, 0]),
+    Setpoint(0.0, [-50.0, 0.0, 20.0], [200.0, 0, 0], [0.0, -np.inf, 0.0]),
+    Setpoint(0.0, [-500.0, 0.0, 20.0], [200.0, 0, 0]),
+    Setpoint(0.0, [-50.0, 0.0, 20.0], [230.0, 0, 0]),
+    Setpoint(0.0, [-50.0, 0.0, 20.0], [200.0, 0, 0], [0.0, 0.0, 9.0]),
+    Setpoint(0.0, [-5.0, 3.0, 0.5], [200.0, 0, 0]),
+]
+
+
+@pytest.mark.parametrize("sp", _VALIDATION_CASES)
+@pytest.mark.parametrize("mask", [TYPE_MASK_POS_VEL_ACC, 3072 | IGNORE_VELOCITY, 3072 | 0b101])
+def test_validate_all_used_shortcut_agrees_with_compress(
+    sp: Setpoint, mask: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """validate_setpoint takes a fully used 3-vector as it is (the companion's stream); with
+    that shortcut disabled (every vector through itertools.compress) the verdict and the
+    message are the same."""
+    import sitl.setpoints as setpoints
+
+    sp = dataclasses.replace(sp, type_mask=mask)
+    tk, lim = _tanker_at_origin(), SetpointLimits()
+    fast = validate_setpoint(sp, tk, lim)
+    monkeypatch.setattr(setpoints, "_ALL_USED", (True, True, True))  # an equal, other tuple
+    assert validate_setpoint(sp, tk, lim) == fast
+
+
+def test_setpoint_type_mask_is_a_plain_int() -> None:
+    assert type(Setpoint(0.0, np.zeros(3), type_mask=np.int64(3072)).type_mask) is int
+    assert Setpoint(0.0, (1.0, 2.0, 3.0)).position_e.tolist() == [1.0, 2.0, 3.0]
+    assert Setpoint(0.0, [[1.0, 2.0, 3.0]]).position_e.shape == (3,)
+    with pytest.raises(SetpointError, match="type_mask"):
+        Setpoint(0.0, np.zeros(3), type_mask=3072.0)  # type: ignore[arg-type]
+
+
 def test_keep_out_box_follows_tanker_attitude() -> None:
     # 21.5 m west of the tanker CG: along the fuselage (inside) for heading 90 deg,
     # beyond the wing tip (outside) for heading 0

@@ -87,12 +87,13 @@ def _autopilots(world: World) -> tuple[Autopilot | None, Callable[[int], None] |
         return setpoints.TankerPose(f[9:12], f[12:15], f.psi_rad, f.theta_rad, f.phi_rad)
 
     ap = factory(probe, probe_trim, tanker_pose)
-    offset = world.uav_state().position_ned_m - world.tanker_state().position_ned_m
+    ox, oy, oz = (world.uav_state().position_ned_m - world.tanker_state().position_ned_m).tolist()
 
     def feed(k: int) -> None:
         if k % SETPOINT_PERIOD_STEPS == 0:
             f = world.flight_state(tanker)
-            ap.submit(setpoints.Setpoint(world.time_s, np.add(f[9:12], offset), f[12:15]))
+            p = (f.x_m + ox, f.y_m + oy, f.z_m + oz)  # the tanker plus the offset, as floats
+            ap.submit(setpoints.Setpoint(world.time_s, p, f[12:15]))
 
     return ap, feed
 
