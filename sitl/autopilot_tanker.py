@@ -22,7 +22,6 @@ frozen while a command saturates.
 from __future__ import annotations
 
 import math
-import operator
 import struct
 from dataclasses import dataclass, field
 
@@ -188,18 +187,24 @@ class TankerAutopilot:
             integral = [i_v + dx[0] * dt, i_psi + dx[6] * dt, i_z + dx[9] * dt]
             self._integral_l = integral
         # the gain product's operand packed straight into its preallocated array (under half
-        # the cost of filling it from a list); u = u0 - K x subtracted in Python floats;
-        # ndarray.dot is np.dot without its Python-level dispatch wrapper
+        # the cost of filling it from a list); u = u0 - K x subtracted in Python floats, in
+        # the one loop over the controls; ndarray.dot is np.dot without its Python-level
+        # dispatch wrapper
         self._pack_x(self._x_buf, 0, *dx, *integral)
         kx = self.K.dot(self._x, out=self._u).tolist()
-        u = list(map(operator.sub, self._u0_l, kx))
         step = self.config.rate_per_s * dt if dt > 0.0 else math.inf
         u_lim: list[float] = []
-        for v, lo, hi, c in zip(u, self._lo_l, self._hi_l, self._u_prev_l, strict=True):
-            v = hi if v > hi else (lo if v < lo else v)  # range, then rate limit
+        saturated = False
+        for k, u0, lo, hi, c in zip(
+            kx, self._u0_l, self._lo_l, self._hi_l, self._u_prev_l, strict=True
+        ):
+            u = u0 - k
+            v = hi if u > hi else (lo if u < lo else u)  # range, then rate limit
             v_lo, v_hi = c - step, c + step
-            u_lim.append(v_hi if v > v_hi else (v_lo if v < v_lo else v))
-        self._saturated = u_lim != u
+            v = v_hi if v > v_hi else (v_lo if v < v_lo else v)
+            u_lim.append(v)
+            saturated = saturated or v is not u  # a limit gave another value (not u itself)
+        self._saturated = saturated
         self._u_prev_l = u_lim
         self._last = dict(zip(self.control_names, u_lim, strict=True))
         return self._last

@@ -461,6 +461,27 @@ def test_tanker_holds_after_upset() -> None:
     assert abs((st.psi_rad - tr.heading_rad + np.pi) % (2 * np.pi) - np.pi) < 1e-3
 
 
+def test_tanker_saturation_flag_is_any_limited_command() -> None:
+    """The tanker law's saturation flag (set in its one loop over the controls) is true
+    exactly when a range or rate limit changed one of u = u0 - K x."""
+    ac = Aircraft("KC135")
+    tr = ac.trim(MACH, ALT)
+    ap = tanker_autopilot_for(ac, tr)
+    ac.set_controls({"elevator": tr.controls["elevator"] + 0.1, "aileron": 0.3})
+    for _ in range(60):
+        ac.step()
+    st, t0, seen = ac.state(), ac.state().t_s, set()
+    for k in range(1200):
+        ac.set_controls(ap.update(st.t_s - t0, st))
+        if k % ap.config.update_every == 0:  # the law ran: x and the commands are fresh
+            u = (ap.u0 - ap.K @ ap._x).tolist()
+            assert ap._saturated == (ap._u_prev_l != u)
+            seen.add(ap._saturated)
+        ac.step()
+        st = ac.state()
+    assert seen == {True, False}
+
+
 def test_linearize_aircraft_matches_fdm_linearization() -> None:
     # sitl.lqr.linearize_aircraft (through a mixer) against Aircraft.linearize (direct)
     from sitl.lqr import linearize_aircraft
