@@ -466,12 +466,16 @@ class RefuelChain:
             # Outliers: while a matched corner reprojects more than outlier_px away, drop
             # the worst one and estimate again (as long as enough points remain).
             while m.n_matched > self.min_points:
-                err = np.linalg.norm(
-                    self.camera.project(self.model.points_t @ pose.R_c_t.T + pose.t_c) - m.G_PM,
-                    axis=1,
-                )
-                worst = int(np.nanargmax(err))
-                if not err[worst] > self.options.outlier_px:
+                # the matched points' reprojection errors (a point behind the camera: NaN)
+                k = np.flatnonzero(m.index >= 0)
+                uv = self.camera.project(self.model.points_t[k] @ pose.R_c_t.T + pose.t_c)
+                d = uv - m.G_PM[k]
+                err = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+                j = int(np.argmax(err))  # the first NaN if any: then the worst finite one
+                if np.isnan(err[j]):
+                    j = int(np.nanargmax(err))  # ValueError when every one is NaN
+                worst = int(k[j])
+                if not err[j] > self.options.outlier_px:
                     break
                 index = m.index.copy()
                 index[worst] = -1

@@ -628,11 +628,19 @@ class RefuelEkf:
 
     # -- measurements --------------------------------------------------------------------
     def update_group(
-        self, group: str, t_s: float, z: ArrayLike, R: ArrayLike | None = None
+        self,
+        group: str,
+        t_s: float,
+        z: ArrayLike,
+        R: ArrayLike | None = None,
+        max_nis: float | None = None,
     ) -> UpdateOutcome:
         """Fuse one measurement group (a key of :data:`GROUPS`) stamped ``t_s``.
 
-        ``R`` defaults to the group's diagonal of ``noise.measurement_variance``.
+        ``R`` defaults to the group's diagonal of ``noise.measurement_variance``. With
+        ``max_nis``, a measurement whose NIS exceeds it is rejected as ``dropped`` (counted,
+        not logged: the caller says why; no recovery after repeated rejections): a gate for
+        a source whose outliers are wrong data (a mismatched MV pose), not a drifted filter.
         """
         if group not in GROUPS:
             raise EkfInputError(f"unknown measurement group {group!r}; known: {sorted(GROUPS)}")
@@ -663,6 +671,10 @@ class RefuelEkf:
             nis = float(y @ np.linalg.solve(S, y))
         except np.linalg.LinAlgError:
             return self._reject(group, "singular", "innovation covariance is singular")
+        if max_nis is not None and not nis <= max_nis:
+            self.counts[f"{group}_dropped"] += 1
+            why = f"NIS {nis:.1f} > {max_nis:.1f} (innovation {np.round(y, 2)})"
+            return UpdateOutcome(group, False, f"dropped: {why}", nis)
         if not nis <= self._thresholds[group]:
             self._streak[group] += 1
             if self._streak[group] <= self.noise.max_consecutive_rejections:

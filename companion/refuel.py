@@ -60,7 +60,6 @@ from companion.ekf import (
     TABLE12_VARIANCE,
     RefuelEkf,
     UpdateOutcome,
-    measurement_model,
     mv_covariance_e,
     mv_pose_covariance_e,
     mv_position_e,
@@ -723,40 +722,30 @@ class RefuelLoop:
         here (None) rather than forced in by the EKF's recovery rule, which is meant for a
         drifted filter, not for a wrong match.
 
-        Its covariance (x1000 below 6 matched corners) is the larger, per axis of E, of the
-        Table 11 sigmas grown with range (:func:`companion.ekf.mv_covariance_e`) and, with
-        ``[refuel] mv_covariance = "estimator"``, the pose estimator's own carried to the
-        UAV position (:func:`companion.ekf.mv_pose_covariance_e`), which knows the corners
-        matched in this frame."""
+        Its covariance (x1000 below 6 matched corners) is the pose estimator's own carried
+        to the UAV position (:func:`companion.ekf.mv_pose_covariance_e`), which knows the
+        corners matched in this frame, or, without one, the Table 11 sigmas grown with
+        range (:func:`companion.ekf.mv_covariance_e`)."""
         rng = float(np.linalg.norm(C_T_T[:3, 3]))
-        scale = (rng / MV_REF_RANGE_M) ** 2
-        R = mv_covariance_e(E_T_T, C_T_T, n_matched, TABLE11_MV_SIGMA_C * scale)
+        R = None
         if pose is not None and MV_COVARIANCE_FROM_ESTIMATOR:
-            R_pose = mv_pose_covariance_e(
+            R = mv_pose_covariance_e(
                 E_T_T, C_T_T, self.C_T_U, pose.covariance, pose.residual, n_matched
             )
-            if R_pose is not None:
-                R = R_pose
+        if R is None:
+            scale = (rng / MV_REF_RANGE_M) ** 2
+            R = mv_covariance_e(E_T_T, C_T_T, n_matched, TABLE11_MV_SIGMA_C * scale)
         self._mv_sigma = np.sqrt(np.diag(R))
         ekf.predict_to(t_s)
-        # against the position at the frame's time: the filter may be ahead of it (a frame
-        # that arrived late), and at 205 m/s every 10 ms is 2 m along track
-        hx, H = measurement_model("mv", ekf.x, max(0.0, ekf.t_s - t_s))
-        y = p_mv - hx
-        S = H @ ekf.P @ H.T + R
-        try:
-            nis = float(y @ np.linalg.solve(S, y))
-        except np.linalg.LinAlgError:
-            return None
-        if not nis <= MV_GATE_NIS:
+        # gated against the position at the frame's time (the EKF moves its prediction back
+        # along the velocity): the filter may be ahead of it (a frame that arrived late),
+        # and at 205 m/s every 10 ms is 2 m along track
+        out = ekf.update_group("mv", t_s, p_mv, R, max_nis=MV_GATE_NIS)
+        if not out.accepted and out.reason.startswith("dropped"):
             self.mv_dropped += 1
-            self._rlog.warning(
-                "mv_gate",
-                "refuel: MV pose dropped: NIS %.1f > %.1f (innovation %s m, range %.1f m)",
-                nis, MV_GATE_NIS, y.round(2), rng,
-            )  # fmt: skip
+            self._rlog.warning("mv_gate", "refuel: MV pose %s, range %.1f m", out.reason, rng)
             return None
-        return ekf.update_group("mv", t_s, p_mv, R)
+        return out
 
     def _track_gps_bias(self, t_s: float, p_mv: FloatArray) -> None:
         """Low-pass of the GPS fix minus the MV position at the frame's time.

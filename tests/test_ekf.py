@@ -239,6 +239,27 @@ def test_outliers_are_gated_counted_and_eventually_accepted(
     assert "accepting NIS" in caplog.text
 
 
+def test_a_hard_gate_drops_without_recovery_or_log(caplog: pytest.LogCaptureFixture) -> None:
+    """``max_nis``: above it the measurement is dropped every time (a wrong match is not a
+    drifted filter), counted, left to the caller to log, and the state is untouched."""
+    f = RefuelEkf(
+        level_state(), np.diag([1.0] * 12) * 0.1, 0.0, EkfNoise(max_consecutive_rejections=3)
+    )
+    f.imu(0.0, LEVEL_U[:3], LEVEL_U[3:])
+    x0 = f.x.copy()
+    wrong = level_state()[9:12] + [0.0, 50.0, 0.0]
+    with caplog.at_level(logging.WARNING):
+        outcomes = [f.update_group("mv", 0.0, wrong, max_nis=21.1) for _ in range(6)]
+    assert not any(o.accepted for o in outcomes)
+    assert all(o.reason.startswith("dropped: NIS") and o.nis > 1000 for o in outcomes)
+    assert f.counts["mv_dropped"] == 6 and f.counts["mv_forced"] == 0
+    assert "rejected" not in caplog.text
+    np.testing.assert_array_equal(f.x, x0)
+    near = level_state()[9:12] + [0.0, 0.05, 0.0]
+    ok = f.update_group("mv", 0.0, near, max_nis=21.1)
+    assert ok.accepted and ok.nis < 21.1
+
+
 def test_nan_inputs_are_rejected_and_the_state_stays_finite(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
