@@ -495,6 +495,7 @@ def test_systemd_unit_matches_the_example_config() -> None:
     ]:
         assert one[key] == want, key
     assert "2" in one["RestartPreventExitStatus"].split()
+    assert int(one["Nice"]) < 0  # ahead of the rest of user space (the latency budget)
     exec_start = one["ExecStart"].split()
     assert exec_start[0].endswith("/companion") and exec_start[1] == "run"
     cfg_path = exec_start[exec_start.index("--config") + 1]
