@@ -335,6 +335,11 @@ class Service:
             tx=ls.tx_messages,
             reconnects=ls.reconnects,
             bad_data=ls.bad_data,
+            refused_unsigned=ls.refused_unsigned,
+            dropped_foreign=ls.dropped_foreign,
+            nonfinite=ls.nonfinite,
+            tx_dropped=ls.tx_dropped,
+            heartbeat_losses=ls.heartbeat_losses,
             watchdog_pings=self.stats.watchdog_pings,
         )
 
@@ -434,6 +439,8 @@ class Service:
             reason=reason,
             frames=self.stats.frames,
         )
+        if self.link is not None and self.source is not None:
+            self._log_stats(self.link, self.source)  # the totals, past the last period
         if self.source is not None:
             self.source.close()
         if self.link is not None:

@@ -309,6 +309,7 @@ def test_nan_telemetry_is_rejected_logged_and_counted(run: LoopRun) -> None:
         assert applied[kind] >= 10, applied
         # one line per type at most every 5 s, counting the rest: all of them counted
         assert _logged_count(run, f"link: {kind} from system") == applied[kind], kind
+    assert int(_last_stats(run)["nonfinite"]) >= sum(applied[k] for k in NAN_TYPES)
     tanker = [f for f in run.proxy.faults if f.kind == "nan" and f.detail.endswith(" 2")]
     assert len(tanker) >= 10  # the tanker's datalink too
     recs = [r for r in run.frames if _in_window(r, w)]
@@ -328,6 +329,7 @@ def test_commands_from_a_foreign_system_are_ignored(run: LoopRun) -> None:
     for sysid in (FOREIGN_CMD_SYSID, FOREIGN_TLM_SYSID):
         assert sent[str(sysid)] >= 30
         assert _logged_count(run, f"from system {sysid} (listening to [1, 2])") == sent[str(sysid)]
+    assert int(_last_stats(run)["dropped_foreign"]) >= sum(sent.values())
     assert _lines(run, f"dropped COMMAND_LONG from system {FOREIGN_CMD_SYSID}")
     # the autopilot stays system 1; the spoofed attitude (roll 1.2 rad) never got in
     learned = _lines(run, "link: autopilot is system")
@@ -349,6 +351,7 @@ def test_unsigned_and_forged_packets_are_refused_and_counted(run: LoopRun) -> No
     sent = p.count("unsigned") + p.count("probe_unsigned")
     assert sent >= 30
     assert _logged_count(run, "refused an unsigned or badly signed packet") == sent
+    assert int(_last_stats(run)["refused_unsigned"]) == sent  # the totals at shutdown
     # the companion signs everything it sends, with the key
     assert p.companion_unsigned == 0 and p.companion_bad == 0
     assert p.companion_signed_ok >= 300
