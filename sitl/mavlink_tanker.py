@@ -10,7 +10,9 @@ Noise. The tanker's reported position carries its own GPS error. With
 and the default :data:`sitl.sensors.GPS_RELATIVE` profile, the reported position is
 ``truth + e_uav + e_rel``: the tanker-minus-UAV difference then has exactly the
 differential-GPS error of thesis 2.12.2.2 (common-mode errors cancel), while each absolute
-position looks like a single receiver's. Attitude and rates get the Table 12 white noise.
+position looks like a single receiver's. Attitude and rates get white noise of a
+navigation-grade INS (:class:`TankerConfig`: 0.1 deg and 0.2 deg/s by default, far
+below the Table 12 figures of the UAV's sensors).
 
 The datalink can share the vehicle's transport (one link, two systems; the vehicle is the
 only reader) or own one; with ``drain_input`` it reads and discards whatever arrives on
