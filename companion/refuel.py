@@ -267,6 +267,8 @@ class _FramePlan:
     t_frame: float
     drained: int  # RefuelLoop._drained when made
     uav: BodyState  # the EKF's predicted state
+    tanker: BodyState  # the tanker track at the frame's time
+    E_T_T: FloatArray  # its pose
     C_T_T_pred: FloatArray
     chain: ChainPlan | None
     ms: float  # how long planning took (with the wait for the loop's lock)
@@ -497,15 +499,20 @@ class RefuelLoop:
 
     def _plan_locked(self, ekf: RefuelEkf, t_frame: float, t0: float) -> _FramePlan:
         """The EKF predicted to ``t_frame``, the UAV state and ``C_T_T`` it predicts, the
-        chain's plan from them (``t0``: ``perf_counter`` at the start, for its time)."""
+        tanker track at the frame's time, the chain's plan from them (``t0``:
+        ``perf_counter`` at the start, for its time)."""
         ekf.predict_to(t_frame)
         uav = self.uav_state()
         tanker_ref = self.tanker.at(ekf.t_s)
         assert uav is not None and tanker_ref is not None
         C_T_T_pred = self.C_T_U @ invert_transform(uav.E_T_B) @ tanker_ref.E_T_B
+        tanker_f = tanker_ref if ekf.t_s == t_frame else self.tanker.at(t_frame)
+        assert tanker_f is not None
         chain = self.chain.prepare(t_frame, C_T_T_pred)
         ms = (time.perf_counter() - t0) * 1e3
-        return _FramePlan(t_frame, self._drained, uav, C_T_T_pred, chain, ms)
+        return _FramePlan(
+            t_frame, self._drained, uav, tanker_f, tanker_f.E_T_B, C_T_T_pred, chain, ms
+        )
 
     def process(self, link: Link, frame: Frame) -> dict[str, Any]:
         """Run one frame through the loop; returns its frame-log fields."""
@@ -555,27 +562,26 @@ class RefuelLoop:
         stages = {"predict": time.perf_counter()}
         res = self.chain.process(frame.image, t_frame, plan.C_T_T_pred, plan.chain)
         stages["chain"] = time.perf_counter()
-        tanker_f = self.tanker.at(t_frame)
-        assert tanker_f is not None
+        tanker_f, E_T_T = plan.tanker, plan.E_T_T
         p_mv = None
         mv_out = None
         mv_trusted = False  # an accepted MV update from enough corners
         if res.valid and res.pose is not None:
             C_T_T = res.pose.C_T_T
-            p_mv = mv_position_e(tanker_f.E_T_B, C_T_T, self.C_T_U)
+            p_mv = mv_position_e(E_T_T, C_T_T, self.C_T_U)
             mv_out = self._mv_update(
-                ekf, t_frame, tanker_f.E_T_B, C_T_T, p_mv, res.n_matched, res.pose
+                ekf, t_frame, E_T_T, C_T_T, p_mv, res.n_matched, res.pose
             )
             if mv_out is not None:
                 self._note(mv_out, t_frame)
                 mv_trusted = mv_out.accepted and res.n_matched >= MV_FEW_CORNERS
                 if mv_trusted:
-                    self._mv_attitude_update(ekf, t_frame, tanker_f.E_T_B, C_T_T)
+                    self._mv_attitude_update(ekf, t_frame, E_T_T, C_T_T)
         stages["fuse"] = time.perf_counter()
         # guidance on the fused state at the filter's time
         t_now = ekf.t_s
         uav = self.uav_state()
-        tanker = self.tanker.at(t_now)
+        tanker = tanker_f if t_now == t_frame else self.tanker.at(t_now)
         assert uav is not None and tanker is not None
         BR, _, _ = self.guidance.relative(uav, tanker)
         P = ekf.P
