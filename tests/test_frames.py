@@ -194,6 +194,8 @@ def test_mavlink_frames_round_trip_bit_exact(camera_link: Any) -> None:
         # stages: last chunk read -> decoded (on the reader thread) -> taken by read()
         assert frame.decoded_ns is not None and frame.dequeued_ns is not None
         assert frame.rx_ns <= frame.decoded_ns <= frame.dequeued_ns <= time.monotonic_ns()
+        # the decode's own duration, within the receive -> decoded interval
+        assert frame.decode_ns is not None and 0 < frame.decode_ns <= frame.decoded_ns - frame.rx_ns
 
 
 def test_mavlink_corrupt_and_truncated_frames_are_dropped(camera_link: Any) -> None:

@@ -276,9 +276,10 @@ def test_a_frame_planned_while_it_decodes_gives_the_same_record() -> None:
 
     planned.prepare(3_020_000_000)
     rec = planned.process(link, _frame(3020))
-    assert rec["planned"] is True
+    assert rec["planned"] is True and rec["timings_ms"]["plan"] > 0.0
     want = plain.process(link, _frame(3020))
     assert want["planned"] is False and key(rec) == key(want)
+    assert "plan" not in want["timings_ms"]
     # telemetry after the plan: the frame plans again from the updated filter
     planned.prepare(3_040_000_000)
     for loop in (planned, plain):
