@@ -469,8 +469,7 @@ class RefuelChain:
                 # the matched points' reprojection errors (a point behind the camera: NaN)
                 k = np.flatnonzero(m.index >= 0)
                 uv = self.camera.project(self.model.points_t[k] @ pose.R_c_t.T + pose.t_c)
-                d = uv - m.G_PM[k]
-                err = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+                err = np.linalg.norm(uv - m.G_PM[k], axis=1)
                 j = int(np.argmax(err))  # the first NaN if any: then the worst finite one
                 if np.isnan(err[j]):
                     j = int(np.nanargmax(err))  # ValueError when every one is NaN

@@ -220,9 +220,9 @@ class MavlinkFrameSource(FrameSource):
         t_decode = time.monotonic_ns()
         raw = _imdecode(img.jpeg)
         decode_ns = time.monotonic_ns() - t_decode
-        frame = self._frame(img, raw, stamp, index)
+        frame = self._frame(img, raw, stamp, index, decode_ns)
         if frame is not None:
-            self._q.put(dataclasses.replace(frame, decode_ns=decode_ns))
+            self._q.put(frame)
 
     def _run_listeners(self, stamp: int | None) -> None:
         for fn in self._decode_listeners:
@@ -239,7 +239,12 @@ class MavlinkFrameSource(FrameSource):
         return dataclasses.replace(frame, dequeued_ns=time.monotonic_ns())
 
     def _frame(
-        self, img: ReceivedImage, raw: np.ndarray | None, stamp: int | None, index: int
+        self,
+        img: ReceivedImage,
+        raw: np.ndarray | None,
+        stamp: int | None,
+        index: int,
+        decode_ns: int,
     ) -> Frame | None:
         if raw is None or raw.shape[:2] != (img.height, img.width):
             got = None if raw is None else raw.shape[:2]
@@ -254,7 +259,9 @@ class MavlinkFrameSource(FrameSource):
             )
             return None
         image = raw.astype(np.uint8, copy=False)
-        return Frame(image, stamp, index, img.rx_ns, decoded_ns=time.monotonic_ns())
+        return Frame(
+            image, stamp, index, img.rx_ns, decoded_ns=time.monotonic_ns(), decode_ns=decode_ns
+        )
 
     def close(self) -> None:
         """Stop taking messages (the link stays open: it is not ours)."""

@@ -268,7 +268,6 @@ class _FramePlan:
     drained: int  # RefuelLoop._drained when made
     uav: BodyState  # the EKF's predicted state
     tanker: BodyState  # the tanker track at the frame's time
-    E_T_T: FloatArray  # its pose
     C_T_T_pred: FloatArray
     chain: ChainPlan | None
     ms: float  # how long planning took (with the wait for the loop's lock)
@@ -510,9 +509,7 @@ class RefuelLoop:
         assert tanker_f is not None
         chain = self.chain.prepare(t_frame, C_T_T_pred)
         ms = (time.perf_counter() - t0) * 1e3
-        return _FramePlan(
-            t_frame, self._drained, uav, tanker_f, tanker_f.E_T_B, C_T_T_pred, chain, ms
-        )
+        return _FramePlan(t_frame, self._drained, uav, tanker_f, C_T_T_pred, chain, ms)
 
     def process(self, link: Link, frame: Frame) -> dict[str, Any]:
         """Run one frame through the loop; returns its frame-log fields."""
@@ -562,7 +559,8 @@ class RefuelLoop:
         stages = {"predict": time.perf_counter()}
         res = self.chain.process(frame.image, t_frame, plan.C_T_T_pred, plan.chain)
         stages["chain"] = time.perf_counter()
-        tanker_f, E_T_T = plan.tanker, plan.E_T_T
+        tanker_f = plan.tanker
+        E_T_T = tanker_f.E_T_B  # for the MV position and both MV updates
         p_mv = None
         mv_out = None
         mv_trusted = False  # an accepted MV update from enough corners

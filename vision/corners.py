@@ -296,19 +296,6 @@ def _helper_pool(workers: int) -> ThreadPoolExecutor:
         return _pools[workers]
 
 
-def _response(
-    gray: np.ndarray,
-    method: str,
-    sigma_d: float,
-    sigma_i: float,
-    k: float,
-    eps: float,
-    lo_hi: tuple[float, float] | None = None,
-) -> F32Array:
-    """Cornerness of the whole image (see :func:`_blockwise`)."""
-    return _blockwise(gray, method, sigma_d, sigma_i, k, eps, lo_hi, 0)[0]
-
-
 def _local_maxima(c: F32Array, size: int) -> NDArray[np.uint8]:
     """255 where ``c`` is the maximum of its ``size`` x ``size`` window (edges replicated)."""
     local_max = cv2.dilate(c, np.ones((size, size), np.uint8), borderType=cv2.BORDER_REPLICATE)
@@ -322,8 +309,8 @@ def _blockwise(
     sigma_i: float,
     k: float,
     eps: float,
-    lo_hi: tuple[float, float] | None,
-    nms_size: int,
+    lo_hi: tuple[float, float] | None = None,
+    nms_size: int = 0,
 ) -> tuple[F32Array, NDArray[np.uint8] | None]:
     """Cornerness of the whole image and, with ``nms_size`` > 0, its local maxima
     (:func:`_local_maxima`), on ``cv2.getNumThreads()`` threads.
@@ -416,7 +403,7 @@ def harris_response(
     """
     img = _check_image(image)
     sd, si = _positive(sigma_d, "sigma_d"), _positive(sigma_i, "sigma_i")
-    return _response(_to_gray(img), "harris", sd, si, _finite(k, "k"), 0.0)
+    return _blockwise(_to_gray(img), "harris", sd, si, _finite(k, "k"), 0.0)[0]
 
 
 def noble_response(
@@ -434,7 +421,7 @@ def noble_response(
     """
     img = _check_image(image)
     sd, si = _positive(sigma_d, "sigma_d"), _positive(sigma_i, "sigma_i")
-    return _response(_to_gray(img), "noble", sd, si, 0.0, _positive(eps, "eps"))
+    return _blockwise(_to_gray(img), "noble", sd, si, 0.0, _positive(eps, "eps"))[0]
 
 
 # ---------------------------------------------------------------------------- descriptors
