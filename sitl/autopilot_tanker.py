@@ -22,13 +22,12 @@ frozen while a command saturates.
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from sitl.fdm import Aircraft, TrimResult
-from sitl.lqr import linearize_aircraft, lqr
+from sitl.lqr import GainProduct, linearize_aircraft, lqr
 from sitl.state import AircraftState, FlightState
 from vision.geometry import FloatArray
 
@@ -129,10 +128,7 @@ class TankerAutopilot:
         self._last: dict[str, float] | None = None
         self._x0_l: list[float] = self.x0.tolist()
         self._integral_l: list[float] = [0.0, 0.0, 0.0]
-        self._x = np.zeros(self.K.shape[1])  # the gain product's operand and result buffers
-        self._x_buf = self._x.data  # the same memory, as the buffer struct packs into
-        self._pack_x = struct.Struct(f"={self._x.size}d").pack_into
-        self._u = np.zeros(self.K.shape[0])
+        self._K_product = GainProduct(self.K)
         self._u0_l: list[float] = self.u0.tolist()
         self._u_prev_l: list[float] = self.u0.tolist()
         self._lo_l: list[float] = self.lo.tolist()
@@ -186,12 +182,9 @@ class TankerAutopilot:
             i_v, i_psi, i_z = integral  # of the V, psi and z errors (_INTEGRATED)
             integral = [i_v + dx[0] * dt, i_psi + dx[6] * dt, i_z + dx[9] * dt]
             self._integral_l = integral
-        # the gain product's operand packed straight into its preallocated array (under half
-        # the cost of filling it from a list); u = u0 - K x subtracted in Python floats, in
-        # the one loop over the controls; ndarray.dot is np.dot without its Python-level
-        # dispatch wrapper
-        self._pack_x(self._x_buf, 0, *dx, *integral)
-        kx = self.K.dot(self._x, out=self._u).tolist()
+        # u = u0 - K x subtracted in Python floats, in the one loop over the controls
+        self._K_product.load(*dx, *integral)
+        kx = self._K_product.product()
         step = self.config.rate_per_s * dt if dt > 0.0 else math.inf
         u_lim: list[float] = []
         saturated = False

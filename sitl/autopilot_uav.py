@@ -82,7 +82,6 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -91,7 +90,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from sitl.fdm import Aircraft, TrimResult
-from sitl.lqr import LqrError, augment_integral, linearize_aircraft, linearize_gust, lqr
+from sitl.lqr import (
+    GainProduct,
+    LqrError,
+    augment_integral,
+    linearize_aircraft,
+    linearize_gust,
+    lqr,
+)
 from sitl.setpoints import (
     RefusalReason,
     Setpoint,
@@ -732,10 +738,7 @@ class UavGuidedAutopilot:
         self._limits = list(
             zip(self._w0.tolist(), self._rate, self._u_min, self._u_max, strict=True)
         )
-        self._y = np.zeros(self._K_y.shape[1])  # the product's operand and result buffers
-        self._y_buf = self._y.data  # the same memory, as the buffer struct packs into
-        self._pack_y = struct.Struct(f"={self._y.size}d").pack_into
-        self._w = np.zeros(m)
+        self._K_y_product = GainProduct(self._K_y)
         # Mixing rows on z = [u; max(u, 0); 0]: (control, base, col1, coef1, col2, coef2,
         # further (col, coef) terms), the nonzero terms of [L - N, P + N] in column order,
         # padded to two with the zero at the end of z.
@@ -964,11 +967,7 @@ class UavGuidedAutopilot:
             u_act = [a + (c - a) * k for a, c, k in zip(u_act, u_prev, decay, strict=True)]
             self._u_act = u_act
         x0 = self._x0
-        # y written straight into the gain product's preallocated operand (struct packing
-        # costs under half of filling the array from a list)
-        self._pack_y(
-            self._y_buf,
-            0,
+        self._K_y_product.load(
             V - x0[0],  # x - x0 (psi wrapped to (-pi, pi]; the feed-forward offsets are in K_y)
             alpha - x0[1],
             beta - x0[2],
@@ -996,9 +995,8 @@ class UavGuidedAutopilot:
             gy,
             gz,
         )
-        # K_y y, into a preallocated result; w0 is added below (and the sum negated: the
-        # commanded rates). ndarray.dot is np.dot without its Python-level dispatch wrapper.
-        w = self._K_y.dot(self._y, out=self._w).tolist()
+        # K_y y; w0 is added below (and the sum negated: the commanded rates)
+        w = self._K_y_product.product()
         u_lim: list[float] = []
         u_pos: list[float] = []  # max(u, 0)
         saturated: list[bool] = []

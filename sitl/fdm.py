@@ -113,13 +113,14 @@ class Origin:
 
     def to_ned(self, lat_rad: float, lon_rad: float, h_m: float) -> NDArray[np.float64]:
         """Point in E (shape (3,), metres) of a geodetic position."""
-        m0, n0 = self.m0, self.n0
-        return np.array(
-            [
-                (lat_rad - self.lat_rad) * (m0 + h_m),
-                (lon_rad - self.lon_rad) * (n0 + h_m) * self.cos_lat,
-                self.alt_m - h_m,
-            ]
+        return np.array(self.ned_floats(lat_rad, lon_rad, h_m))
+
+    def ned_floats(self, lat_rad: float, lon_rad: float, h_m: float) -> tuple[float, float, float]:
+        """:meth:`to_ned` as three Python floats (the 120 Hz state reads make no numpy call)."""
+        return (
+            (lat_rad - self.lat_rad) * (self.m0 + h_m),
+            (lon_rad - self.lon_rad) * (self.n0 + h_m) * self.cos_lat,
+            self.alt_m - h_m,
         )
 
 
@@ -480,13 +481,9 @@ class Aircraft:
         raw = list(map(operator.mul, values, _STATE_SCALE))  # the _STATE_PROPS, SI
         mass = raw[29]
         lat, lon, h = raw[9], raw[10], raw[11]
-        o = self.origin
-        m0h, n0h = o.m0 + h, o.n0 + h
         vectors = np.array(
             [
-                (lat - o.lat_rad) * m0h,
-                (lon - o.lon_rad) * n0h * o.cos_lat,
-                o.alt_m - h,
+                *self.origin.ned_floats(lat, lon, h),
                 *raw[12:27],  # NED velocity, body velocity, accelerations, wind
                 raw[30] / mass,  # specific force
                 raw[31] / mass,
@@ -532,8 +529,7 @@ class Aircraft:
         arrays, no dictionaries.
         """
         v = list(map(_GET_DOUBLE, self._flight_nodes))
-        lat, lon, h = v[9], v[10], v[11] * FT_M
-        o = self.origin
+        x, y, z = self.origin.ned_floats(v[9], v[10], v[11] * FT_M)
         # tuple.__new__ on the one tuple: the NamedTuple's generated __new__ is a Python call
         # with 18 arguments that only does the same
         return _TUPLE_NEW(
@@ -548,9 +544,9 @@ class Aircraft:
                 math.remainder(v[6], _TWO_PI),  # psi wrapped to [-pi, pi]
                 v[7],
                 v[8],
-                (lat - o.lat_rad) * (o.m0 + h),
-                (lon - o.lon_rad) * (o.n0 + h) * o.cos_lat,
-                o.alt_m - h,
+                x,
+                y,
+                z,
                 v[12] * FT_M,
                 v[13] * FT_M,
                 v[14] * FT_M,

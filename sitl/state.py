@@ -205,15 +205,7 @@ class AircraftState:
     def flight_state(self) -> FlightState:
         """The autopilots' inputs from this snapshot, as Python floats (:class:`FlightState`)."""
         return FlightState(
-            self.V_mps,
-            self.alpha_rad,
-            self.beta_rad,
-            self.p_rps,
-            self.q_rps,
-            self.r_rps,
-            self.psi_rad,
-            self.theta_rad,
-            self.phi_rad,
+            *(getattr(self, name) for name in FlightState._fields[:9]),  # V .. phi: the same
             *self.position_ned_m.tolist(),
             *self.velocity_ned_mps.tolist(),
             *self.velocity_body_mps.tolist(),

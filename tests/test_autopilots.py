@@ -474,7 +474,7 @@ def test_tanker_saturation_flag_is_any_limited_command() -> None:
     for k in range(1200):
         ac.set_controls(ap.update(st.t_s - t0, st))
         if k % ap.config.update_every == 0:  # the law ran: x and the commands are fresh
-            u = (ap.u0 - ap.K @ ap._x).tolist()
+            u = (ap.u0 - ap.K @ ap._K_product.x).tolist()
             assert ap._saturated == (ap._u_prev_l != u)
             seen.add(ap._saturated)
         ac.step()
