@@ -82,16 +82,18 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from sitl import guided_law
 from sitl.fdm import Aircraft, TrimResult
 from sitl.lqr import (
-    GainProduct,
     LqrError,
     augment_integral,
     linearize_aircraft,
@@ -121,11 +123,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-def _clip(x: float, limit: float) -> float:
-    """``x`` clipped to ``[-limit, limit]`` (``limit >= 0``), by comparisons."""
-    return limit if x > limit else (-limit if x < -limit else x)
 
 
 @dataclass(frozen=True)
@@ -683,8 +680,6 @@ class UavGuidedAutopilot:
         self.config = config
         self._tanker = tanker
         m = len(design.model.input_names)
-        self._u_prev: list[float] = design.model.u0.tolist()
-        self._integral: list[float] = [0.0, 0.0, 0.0]
         self._target: _Target | None = None
         self._rel_hold: FloatArray | None = None  # last accepted target - tanker, ERF
         self._t_last_sp: float | None = None
@@ -692,14 +687,7 @@ class UavGuidedAutopilot:
         self.timed_out = False
         self.refusals: Counter[RefusalReason] = Counter()
         self.accepted = 0
-        self._saturated: list[bool] = [False] * m
-        self._any_saturated = False
         lag = design.mixer.lag_s if design.mixer.lag_s else (0.0,) * m
-        self._lag = np.maximum(np.asarray(lag, dtype=np.float64), 1e-9)
-        self._u_act: list[float] = design.model.u0.tolist()  # estimate of actuator outputs
-        # actuator decay factors by dt (a fixed-step world has a handful of dt values: the
-        # differences of multiples of its step differ in the last bits)
-        self._decay: dict[float, list[float]] = {}
         self._calls = 0
         self._last: dict[str, float] | None = None
         model = design.model
@@ -712,54 +700,60 @@ class UavGuidedAutopilot:
         )
         self._v_trim_p = model.v_trim_p
         names, base, L, P, N = design.mixer.matrices(model.trim_controls)
-        self._mix_names, self._mix_base = names, base
+        self._mix_names = names
         self._mix_a, self._mix_b = L - N, P + N
         # the feed-forward as one product with [v; a] (ERF), plus the trim-velocity offset
         R_p_e = np.eye(3) if self._R_p_e is None else self._R_p_e
         self._F_va = np.hstack([design.F_v @ R_p_e, design.F_a @ R_p_e, design.F_g])
-        self._gust = [0.0, 0.0, 0.0]  # low-passed measured wind, body axes, m/s
-        self._t_prev_g: float | None = None
+        self._t_prev_g: float | None = None  # the gust filter's last update
         self._use_gust = bool(np.any(design.F_g))
         self._ff0 = (-(design.F_v @ self._v_trim_p)).tolist()
-        self._x0 = model.x0.tolist()
-        self._u0 = model.u0.tolist()
-        self._rate = model.u_rate.tolist()
-        self._u_min = model.u_min.tolist()
-        self._u_max = model.u_max.tolist()
         # The law as one product (eq 35 with the feed-forward folded in): with
         # ff = F_va [v; a; w] + ff0, dx = x - x0 - ff[:9] and u_ref = u0 + ff[9:],
         # K z = K_y y + w0 on y = [x - x0, e_P, int e_P, delta_c, delta_a, v, a, w].
         K = design.K
         K_c, K_a = K[:, 15 : 15 + m], K[:, 15 + m :]
         K_ref = np.hstack([K[:, :9], K_c + K_a])  # acts on [dx_ff; u_ff]
-        self._K_y = np.hstack([K[:, :15], K_c, K_a, -K_ref @ self._F_va])
+        self._K_y = np.ascontiguousarray(np.hstack([K[:, :15], K_c, K_a, -K_ref @ self._F_va]))
         self._w0 = -(K_c + K_a) @ model.u0 - K_ref @ np.asarray(self._ff0)
-        # per virtual input: (w0, rate limit, lower, upper position limit)
-        self._limits = list(
-            zip(self._w0.tolist(), self._rate, self._u_min, self._u_max, strict=True)
+        # The buffers of the compiled update (sitl.guided_law, which documents them)
+        cfg = config
+        self._c = np.array(
+            [
+                float(cfg.inertial_velocity),
+                cfg.max_velocity_error_mps,
+                cfg.max_accel_mps2,
+                cfg.max_error_m,
+                float(self._use_gust),
+                cfg.gust_max_mps,
+                cfg.max_integral_ms,
+                cfg.integral_band_m,
+                self._psi0,
+                *model.x0[:9].tolist(),
+                *R_p_e.reshape(-1).tolist(),
+            ]
         )
-        self._K_y_product = GainProduct(self._K_y)
-        # Mixing rows on z = [u; max(u, 0); 0]: (control, base, col1, coef1, col2, coef2,
-        # further (col, coef) terms), the nonzero terms of [L - N, P + N] in column order,
-        # padded to two with the zero at the end of z.
-        mix = np.hstack([self._mix_a, self._mix_b])  # on [u; max(u, 0)]
-        pad = [(2 * m, 0.0)] * 2
-        self._mix_rows: list[tuple[str, float, int, float, int, float, list[tuple[int, float]]]]
-        self._mix_rows = []
-        for name, b, row in zip(names, base.tolist(), mix.tolist(), strict=True):
-            terms = [(c, k) for c, k in enumerate(row) if k != 0.0]
-            (c1, k1), (c2, k2) = (terms + pad)[:2]
-            self._mix_rows.append((name, b, c1, k1, c2, k2, terms[2:]))
+        lim = [self._w0, model.u_rate, model.u_min, model.u_max, np.maximum(lag, 1e-9)]
+        self._lim = np.array(lim, dtype=np.float64)
+        self._s = np.zeros(guided_law.state_size(m))  # gust, integral, saturated, u_c, u_a
+        self._s[7:] = np.concatenate([model.u0, model.u0])  # commands and actuators at trim
+        self._mix = np.hstack([self._mix_a, self._mix_b, base[:, None]])
+        self._n_controls = len(names)
+        self._out = np.zeros(len(names) + m)  # commands, then saturation flags
+        self._x = np.zeros(guided_law.N_IN)
+        #: ``_load(*x)``: the input buffer, packed in place (see GainProduct)
+        self._load = partial(struct.Struct(f"={guided_law.N_IN}d").pack_into, self._x.data, 0)
 
     @property
     def saturated(self) -> np.ndarray:
         """Which virtual inputs hit a rate or position limit at the last update, shape (m,)."""
-        return np.array(self._saturated, dtype=bool)
+        return self._out[self._n_controls :] != 0.0
 
     @property
     def last_input(self) -> FloatArray:
         """The virtual inputs (deflections about trim) of the last update, shape (m,)."""
-        return np.array(self._u_prev)
+        m = self._lim.shape[1]
+        return self._s[7 : 7 + m].copy()
 
     @property
     def refused(self) -> int:
@@ -905,125 +899,20 @@ class UavGuidedAutopilot:
         self._calls += 1
         if self._last is not None and (self._calls - 1) % self.config.update_every:
             return self._last
-        # The vectors here have 3 to 36 entries: Python floats around the one gain product
-        # cost a fraction of numpy's per-call overhead. The 3-vectors are written out per
-        # axis (a comprehension is a function call in Python 3.11, several times the cost
-        # of its three additions) and clipped with comparisons (cheaper than min/max).
-        cfg = self.config
-        (V_air, alpha_air, beta_air, p, q, r, psi, theta, phi, px, py, pz) = flight[:12]
-        vx, vy, vz, u_b, v_b, w_b = flight[12:]
-        if cfg.inertial_velocity:
-            V = math.sqrt(u_b * u_b + v_b * v_b + w_b * w_b)
-            alpha = math.atan2(w_b, u_b)
-            beta = math.asin(_clip(v_b / (V if V > 1e-9 else 1e-9), 1.0))
-        else:
-            V, alpha, beta = V_air, alpha_air, beta_air
         dt = 0.0 if self._t_prev is None else t - self._t_prev
         dt = dt if dt > 0.0 else 0.0  # max(0, dt) by a comparison (cheaper than max)
         self._t_prev = t
-        (tx, ty, tz), (tvx, tvy, tvz), (tax, tay, taz) = self._current_target(t, px, py, pz)
-        dv_max, a_max = cfg.max_velocity_error_mps, cfg.max_accel_mps2
-        if dv_max > 0.0:  # velocity leash: the reference velocity within dv_max of the UAV's
-            tvx = vx + _clip(tvx - vx, dv_max)
-            tvy = vy + _clip(tvy - vy, dv_max)
-            tvz = vz + _clip(tvz - vz, dv_max)
-        if a_max > 0.0:
-            tax, tay, taz = _clip(tax, a_max), _clip(tay, a_max), _clip(taz, a_max)
-        R = self._R_p_e
-        if R is None:
-            ex, ey, ez = px - tx, py - ty, pz - tz
-        else:
-            ex, ey, ez = (R @ np.array([px - tx, py - ty, pz - tz])).tolist()
-        e_max = cfg.max_error_m
-        ex, ey, ez = _clip(ex, e_max), _clip(ey, e_max), _clip(ez, e_max)
-        gx, gy, gz = self._gust
-        if self._use_gust:  # wind = inertial - air-relative velocity, body axes (air data)
-            Va, ca, sa = V_air, math.cos(alpha_air), math.sin(alpha_air)
-            cb, sb = math.cos(beta_air), math.sin(beta_air)
-            tau = cfg.gust_filter_s
+        p, v, a = self._current_target(t, flight[9], flight[10], flight[11])
+        k_f = 1.0  # the gust filter's factor
+        if self._use_gust:
+            tau = self.config.gust_filter_s
             k_f = 1.0 if tau <= 0.0 or self._t_prev_g is None else 1.0 - math.exp(-dt / tau)
             self._t_prev_g = t
-            g_max = cfg.gust_max_mps
-            gx = _clip(gx + (u_b - Va * ca * cb - gx) * k_f, g_max)
-            gy = _clip(gy + (v_b - Va * sb - gy) * k_f, g_max)
-            gz = _clip(gz + (w_b - Va * sa * cb - gz) * k_f, g_max)
-            self._gust = [gx, gy, gz]
-        ix, iy, iz = self._integral
-        if dt > 0.0 and not self._any_saturated:
-            i_max, band = cfg.max_integral_ms, cfg.integral_band_m
-            ix = _clip(ix + (ex * dt if abs(ex) < band else 0.0), i_max)
-            iy = _clip(iy + (ey * dt if abs(ey) < band else 0.0), i_max)
-            iz = _clip(iz + (ez * dt if abs(ez) < band else 0.0), i_max)
-            self._integral = [ix, iy, iz]
-        u_prev, u_act = self._u_prev, self._u_act
-        if dt > 0.0:  # actuator outputs behind the commands held since the last update
-            decay = self._decay.get(dt)
-            if decay is None:
-                if len(self._decay) > 64:
-                    self._decay.clear()
-                decay = self._decay[dt] = (1.0 - np.exp(-dt / self._lag)).tolist()
-            # a first-order lag's output a after a step towards its input c (factor k); one
-            # comprehension costs less than a function call per input
-            u_act = [a + (c - a) * k for a, c, k in zip(u_act, u_prev, decay, strict=True)]
-            self._u_act = u_act
-        x0 = self._x0
-        self._K_y_product.load(
-            V - x0[0],  # x - x0 (psi wrapped to (-pi, pi]; the feed-forward offsets are in K_y)
-            alpha - x0[1],
-            beta - x0[2],
-            p - x0[3],
-            q - x0[4],
-            r - x0[5],
-            (psi - self._psi0 + math.pi) % (2.0 * math.pi) - math.pi,
-            theta - x0[7],
-            phi - x0[8],
-            ex,  # e_P, int e_P, delta_c, delta_a, v, a, w
-            ey,
-            ez,
-            ix,
-            iy,
-            iz,
-            *u_prev,
-            *u_act,
-            tvx,
-            tvy,
-            tvz,
-            tax,
-            tay,
-            taz,
-            gx,
-            gy,
-            gz,
-        )
-        # K_y y; w0 is added below (and the sum negated: the commanded rates)
-        w = self._K_y_product.product()
-        u_lim: list[float] = []
-        u_pos: list[float] = []  # max(u, 0)
-        saturated: list[bool] = []
-        for wi, (w0, rate, lo, hi), c in zip(w, self._limits, u_prev, strict=True):
-            # rate, then position limit
-            wl = -(wi + w0)
-            wr = rate if wl > rate else (-rate if wl < -rate else wl)
-            u = c + wr * dt
-            ul = hi if u > hi else (lo if u < lo else u)
-            u_lim.append(ul)
-            u_pos.append(ul if ul > 0.0 else 0.0)
-            saturated.append(wr != wl or ul != u)
-        self._saturated = saturated
-        self._any_saturated = True in saturated
-        self._u_prev = u_lim
-        # raw = base + L u + P max(u, 0) + N max(-u, 0) = base + (L - N) u + (P + N) max(u, 0),
-        # summed over the nonzero terms of each control's row
-        z = u_lim + u_pos
-        z.append(0.0)
-        last: dict[str, float] = {}
-        for name, base, c1, k1, c2, k2, more in self._mix_rows:
-            acc = k1 * z[c1] + k2 * z[c2]
-            if more:
-                for col, coef in more:
-                    acc += coef * z[col]
-            last[name] = base + acc
-        self._last = last
+        self._load(*flight, dt, *p, *v, *a, k_f)
+        out = self._out
+        guided_law.guided_update(self._x, self._c, self._s, self._lim, self._K_y, self._mix, out)
+        # zip stops at the names: the saturation flags follow the commands in ``out``
+        self._last = last = dict(zip(self._mix_names, out.tolist(), strict=False))
         return last
 
 

@@ -11,6 +11,7 @@ import logging
 import numpy as np
 import pytest
 
+from sitl import guided_law
 from sitl.autopilot_tanker import tanker_autopilot_for
 from sitl.autopilot_uav import (
     ICE101_MIXER,
@@ -414,6 +415,24 @@ def test_update_mixes_as_the_mixer(formation: Formation) -> None:
         assert out.keys() == expected.keys()
         for name, value in expected.items():
             assert out[name] == pytest.approx(value, abs=1e-15), name
+
+
+def test_autopilot_update_runs_the_compiled_law_on_its_buffers(formation: Formation) -> None:
+    """An autopilot's update gives what the interpreted law gives on the same buffers."""
+    f = formation
+    ap = f.ap
+    ap.submit(Setpoint(0.0, f.nominal(0.0) + np.array([0.3, -0.2, 0.4]), f.v))
+    st = f.ac.state()
+    ap.update(0.0, st)
+    ap.update(1 / 120.0, st)  # held: the law runs at every second call
+    s_before = ap._s.copy()
+    out = ap.update(2 / 120.0, st)
+    s2, out2 = s_before.copy(), np.zeros_like(ap._out)
+    guided_law.guided_update.py_func(ap._x, ap._c, s2, ap._lim, ap._K_y, ap._mix, out2)
+    assert list(out) == list(ap._mix_names)
+    np.testing.assert_allclose(list(out.values()), out2[: len(out)], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(ap._s, s2, rtol=1e-12, atol=1e-12)
+    assert np.any(ap.last_input != 0.0)
 
 
 def test_gust_feedforward_keeps_air_relative_angles_at_trim(formation: Formation) -> None:
