@@ -84,36 +84,10 @@
     <location name="CG" unit="M"> <x> 8.0 </x> <y> 0 </y> <z> 0 </z> </location>
   </mass_balance>
 
-  <!-- Landing gear: tricycle, retracted in flight (positions estimated from the planform). -->
-  <ground_reactions>
-    <contact type="BOGEY" name="NOSE_LG">
-      <location unit="M"> <x> 3.0 </x> <y> 0 </y> <z> -1.8 </z> </location>
-      <static_friction> 0.8 </static_friction> <dynamic_friction> 0.5 </dynamic_friction>
-      <rolling_friction> 0.02 </rolling_friction>
-      <spring_coeff unit="N/M"> 200000 </spring_coeff>
-      <damping_coeff unit="N/M/SEC"> 40000 </damping_coeff>
-      <max_steer unit="DEG"> 30 </max_steer> <brake_group> NONE </brake_group>
-      <retractable> 1 </retractable>
-    </contact>
-    <contact type="BOGEY" name="LEFT_MLG">
-      <location unit="M"> <x> 8.8 </x> <y> -1.6 </y> <z> -1.8 </z> </location>
-      <static_friction> 0.8 </static_friction> <dynamic_friction> 0.5 </dynamic_friction>
-      <rolling_friction> 0.02 </rolling_friction>
-      <spring_coeff unit="N/M"> 600000 </spring_coeff>
-      <damping_coeff unit="N/M/SEC"> 100000 </damping_coeff>
-      <max_steer unit="DEG"> 0 </max_steer> <brake_group> LEFT </brake_group>
-      <retractable> 1 </retractable>
-    </contact>
-    <contact type="BOGEY" name="RIGHT_MLG">
-      <location unit="M"> <x> 8.8 </x> <y> 1.6 </y> <z> -1.8 </z> </location>
-      <static_friction> 0.8 </static_friction> <dynamic_friction> 0.5 </dynamic_friction>
-      <rolling_friction> 0.02 </rolling_friction>
-      <spring_coeff unit="N/M"> 600000 </spring_coeff>
-      <damping_coeff unit="N/M/SEC"> 100000 </damping_coeff>
-      <max_steer unit="DEG"> 0 </max_steer> <brake_group> RIGHT </brake_group>
-      <retractable> 1 </retractable>
-    </contact>
-  </ground_reactions>
+  <!-- No landing gear: this SITL flies only airborne, at the refuelling condition, where
+       contact forces are zero, and JSBSim evaluates each contact at every step even so
+       (about 1-2 us of a 10-15 us step, with three contacts). -->
+  <ground_reactions/>
 
   <propulsion>
     <engine file="F100">
