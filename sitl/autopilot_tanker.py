@@ -21,13 +21,15 @@ frozen while a command saturates.
 
 from __future__ import annotations
 
-import math
+import struct
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
+from sitl import tanker_law
 from sitl.fdm import Aircraft, TrimResult
-from sitl.lqr import GainProduct, linearize_aircraft, lqr
+from sitl.lqr import linearize_aircraft, lqr
 from sitl.state import AircraftState, FlightState
 from vision.geometry import FloatArray
 
@@ -123,16 +125,18 @@ class TankerAutopilot:
         self.K = sol.K
         self.poles = sol.poles
         self._t_prev: float | None = None
-        self._saturated = False
         self._calls = 0
         self._last: dict[str, float] | None = None
-        self._x0_l: list[float] = self.x0.tolist()
-        self._integral_l: list[float] = [0.0, 0.0, 0.0]
-        self._K_product = GainProduct(self.K)
-        self._u0_l: list[float] = self.u0.tolist()
-        self._u_prev_l: list[float] = self.u0.tolist()
-        self._lo_l: list[float] = self.lo.tolist()
-        self._hi_l: list[float] = self.hi.tolist()
+        # The buffers of the compiled update (sitl.tanker_law, which documents them)
+        m = len(control_names)
+        self._c = np.append(self.x0, cfg.rate_per_s)
+        self._lim = np.array([self.u0, self.lo, self.hi])
+        self._K = np.ascontiguousarray(self.K)
+        self._s = np.zeros(tanker_law.state_size(m))
+        self._s[4 : 4 + m] = self.u0  # the last commands: trim
+        self._x = np.zeros(tanker_law.N_IN)
+        #: ``_load(*x)``: the input buffer, packed in place (see sitl.lqr.GainProduct)
+        self._load = partial(struct.Struct(f"={tanker_law.N_IN}d").pack_into, self._x.data, 0)
         if cfg.update_every < 1:
             raise ValueError(f"update_every must be >= 1; got {cfg.update_every}")
 
@@ -156,51 +160,31 @@ class TankerAutopilot:
         self._calls += 1
         if self._last is not None and (self._calls - 1) % self.config.update_every:
             return self._last
-        # 10- to 13-vectors: Python floats around the one gain product cost less than numpy;
-        # clipped with comparisons (cheaper than min/max)
-        _, _, _, p, q, r, psi, theta, phi, _, _, z, _, _, _, u_b, v_b, w_b = flight
-        V = math.sqrt(u_b * u_b + v_b * v_b + w_b * w_b)
-        s_beta = v_b / V
-        x0 = self._x0_l
-        dx = [  # the _HELD states minus trim, V, alpha, beta from the inertial velocity
-            V - x0[0],
-            math.atan2(w_b, u_b) - x0[1],
-            math.asin(1.0 if s_beta > 1.0 else (-1.0 if s_beta < -1.0 else s_beta)) - x0[2],
-            p - x0[3],
-            q - x0[4],
-            r - x0[5],
-            (psi - x0[6] + math.pi) % (2.0 * math.pi) - math.pi,
-            theta - x0[7],
-            phi - x0[8],
-            z - x0[9],
-        ]
         dt = 0.0 if self._t_prev is None else t - self._t_prev
         dt = dt if dt > 0.0 else 0.0  # max(0, dt) by a comparison (cheaper than max)
         self._t_prev = t
-        integral = self._integral_l
-        if dt > 0.0 and not self._saturated:
-            i_v, i_psi, i_z = integral  # of the V, psi and z errors (_INTEGRATED)
-            integral = [i_v + dx[0] * dt, i_psi + dx[6] * dt, i_z + dx[9] * dt]
-            self._integral_l = integral
-        # u = u0 - K x subtracted in Python floats, in the one loop over the controls
-        self._K_product.load(*dx, *integral)
-        kx = self._K_product.product()
-        step = self.config.rate_per_s * dt if dt > 0.0 else math.inf
-        u_lim: list[float] = []
-        saturated = False
-        for k, u0, lo, hi, c in zip(
-            kx, self._u0_l, self._lo_l, self._hi_l, self._u_prev_l, strict=True
-        ):
-            u = u0 - k
-            v = hi if u > hi else (lo if u < lo else u)  # range, then rate limit
-            v_lo, v_hi = c - step, c + step
-            v = v_hi if v > v_hi else (v_lo if v < v_lo else v)
-            u_lim.append(v)
-            saturated = saturated or v is not u  # a limit gave another value (not u itself)
-        self._saturated = saturated
-        self._u_prev_l = u_lim
-        self._last = dict(zip(self.control_names, u_lim, strict=True))
+        self._load(*flight, dt)
+        tanker_law.tanker_update(self._x, self._c, self._s, self._lim, self._K)
+        m = len(self.control_names)
+        self._last = dict(zip(self.control_names, self._s[4 : 4 + m].tolist(), strict=True))
         return self._last
+
+    @property
+    def saturated(self) -> bool:
+        """Whether a range or rate limit changed a command at the last update."""
+        return bool(self._s[3])
+
+    @property
+    def operand(self) -> FloatArray:
+        """The last update's ``[x - x0; integrals]`` (13,), ``u = u0 - K operand`` unlimited."""
+        m = len(self.control_names)
+        return self._s[4 + m :].copy()
+
+    @property
+    def last_commands(self) -> FloatArray:
+        """The last update's commands (after the limits), in :attr:`control_names` order."""
+        m = len(self.control_names)
+        return self._s[4 : 4 + m].copy()
 
 
 def tanker_autopilot_for(

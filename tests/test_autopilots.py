@@ -493,9 +493,10 @@ def test_tanker_saturation_flag_is_any_limited_command() -> None:
     for k in range(1200):
         ac.set_controls(ap.update(st.t_s - t0, st))
         if k % ap.config.update_every == 0:  # the law ran: x and the commands are fresh
-            u = (ap.u0 - ap.K @ ap._K_product.x).tolist()
-            assert ap._saturated == (ap._u_prev_l != u)
-            seen.add(ap._saturated)
+            u = ap.u0 - ap.K @ ap.operand
+            # (to rounding: the compiled sum may be ordered differently from numpy's)
+            assert ap.saturated == bool(np.any(np.abs(ap.last_commands - u) > 1e-12))
+            seen.add(ap.saturated)
         ac.step()
         st = ac.state()
     assert seen == {True, False}

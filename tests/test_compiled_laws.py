@@ -1,10 +1,11 @@
-"""The compiled guided-law update (sitl.guided_law) against the same code interpreted."""
+"""The compiled autopilot law updates (sitl.guided_law, sitl.tanker_law) against the same
+code interpreted."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from sitl import guided_law
+from sitl import guided_law, tanker_law
 
 
 def _buffers(rng: np.random.Generator, m: int = 4, n: int = 6) -> tuple[np.ndarray, ...]:
@@ -46,3 +47,26 @@ def test_compiled_update_equals_the_interpreted_code() -> None:
         np.testing.assert_allclose(s, s2, rtol=1e-12, atol=1e-12, err_msg=f"trial {trial}")
         flags.append(out[6:])
     assert np.any(np.array(flags) == 1.0) and np.any(np.array(flags) == 0.0)  # both cases
+
+
+def test_compiled_tanker_update_equals_the_interpreted_code() -> None:
+    """Same commands, flag, integrals and operand, with range and rate limits acting."""
+    rng = np.random.default_rng(11)
+    n, flags = 4, []
+    for trial in range(50):
+        x = rng.normal(0.0, 0.2, tanker_law.N_IN)
+        x[15], x[6] = 200.0 + x[15], rng.uniform(-3.5, 3.5)  # forward speed; psi across the wrap
+        x[18] = rng.uniform(0.0, 0.2)  # dt: rate steps of 0 to 0.4
+        c = np.append(rng.normal(0.0, 0.1, 10), 2.0)
+        c[0] += 200.0  # trim speed
+        s = np.zeros(tanker_law.state_size(n))
+        s[:3] = rng.normal(0.0, 0.1, 3)
+        lim = np.array([rng.uniform(-0.9, 0.9, n), np.full(n, -1.0), np.full(n, 1.0)])
+        s[4 : 4 + n] = lim[0] + rng.normal(0.0, 0.02, n)  # the last commands near trim
+        K = rng.normal(0.0, 0.3, (n, tanker_law.N_OPERAND))
+        s2 = s.copy()
+        tanker_law.tanker_update(x, c, s, lim, K)
+        tanker_law.tanker_update.py_func(x, c, s2, lim, K)
+        np.testing.assert_allclose(s, s2, rtol=1e-12, atol=1e-12, err_msg=f"trial {trial}")
+        flags.append(s[3])
+    assert set(flags) == {0.0, 1.0}
