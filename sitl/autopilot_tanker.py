@@ -29,8 +29,9 @@ import numpy as np
 
 from sitl import tanker_law
 from sitl.fdm import Aircraft, TrimResult
+from sitl.held_law import HeldLaw
 from sitl.lqr import linearize_aircraft, lqr
-from sitl.state import AircraftState, FlightState
+from sitl.state import FlightState
 from vision.geometry import FloatArray
 
 __all__ = ["TankerConfig", "TankerAutopilot", "tanker_autopilot_for"]
@@ -72,7 +73,7 @@ class TankerConfig:
     update_every: int = 4
 
 
-class TankerAutopilot:
+class TankerAutopilot(HeldLaw):
     """Straight-and-level LQR hold for the KC-135: ``update(t, state) -> controls``.
 
     Parameters
@@ -105,7 +106,6 @@ class TankerAutopilot:
     ) -> None:
         cfg = config if config is not None else TankerConfig()
         self.config = cfg
-        self.control_names = control_names
         self.x0 = trim.state.thesis_vector()[_HELD]
         self.u0 = np.array([trim.controls[n] for n in control_names])
         self.lo = np.array([ranges[n][0] for n in control_names])
@@ -125,8 +125,6 @@ class TankerAutopilot:
         self.K = sol.K
         self.poles = sol.poles
         self._t_prev: float | None = None
-        self._calls = 0
-        self._last: dict[str, float] | None = None
         # The buffers of the compiled update (sitl.tanker_law, which documents them)
         m = len(control_names)
         self._c = np.append(self.x0, cfg.rate_per_s)
@@ -137,37 +135,17 @@ class TankerAutopilot:
         self._x = np.zeros(tanker_law.N_IN)
         #: ``_load(*x)``: the input buffer, packed in place (see sitl.lqr.GainProduct)
         self._load = partial(struct.Struct(f"={tanker_law.N_IN}d").pack_into, self._x.data, 0)
-        if cfg.update_every < 1:
-            raise ValueError(f"update_every must be >= 1; got {cfg.update_every}")
+        self._init_held(tuple(control_names), cfg.update_every)
 
-    def held_commands(self, t: float) -> dict[str, float] | None:
-        """The commands this call holds (between law updates, ``update_every``), or None.
-
-        A non-None return counts as a call of :meth:`update` at ``t``; the world then skips
-        the tanker's state read (:class:`sitl.world.HoldingAutopilot`).
-        """
-        if self._last is not None and self._calls % self.config.update_every:
-            self._calls += 1
-            return self._last
-        return None
-
-    def update(self, t: float, state: AircraftState) -> dict[str, float]:
-        """Normalized commands for the KC-135 at time ``t`` (s) and ``state``."""
-        return self.update_flight(t, state.flight_state())
-
-    def update_flight(self, t: float, flight: FlightState) -> dict[str, float]:
-        """:meth:`update` on the flight variables alone (``Aircraft.flight_state()``)."""
-        self._calls += 1
-        if self._last is not None and (self._calls - 1) % self.config.update_every:
-            return self._last
+    def _evaluate(self, t: float, flight: FlightState) -> list[float]:
+        """One law update (:class:`sitl.held_law.HeldLaw`): the four commands."""
         dt = 0.0 if self._t_prev is None else t - self._t_prev
         dt = dt if dt > 0.0 else 0.0  # max(0, dt) by a comparison (cheaper than max)
         self._t_prev = t
         self._load(*flight, dt)
         tanker_law.tanker_update(self._x, self._c, self._s, self._lim, self._K)
-        m = len(self.control_names)
-        self._last = dict(zip(self.control_names, self._s[4 : 4 + m].tolist(), strict=True))
-        return self._last
+        values: list[float] = self._s[4 : 4 + len(self.control_names)].tolist()
+        return values
 
     @property
     def saturated(self) -> bool:

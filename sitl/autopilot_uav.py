@@ -93,6 +93,7 @@ from numpy.typing import ArrayLike
 
 from sitl import guided_law
 from sitl.fdm import Aircraft, TrimResult
+from sitl.held_law import HeldLaw
 from sitl.lqr import (
     LqrError,
     augment_integral,
@@ -107,7 +108,7 @@ from sitl.setpoints import (
     TankerPose,
     validate_setpoint,
 )
-from sitl.state import AircraftState, FlightState
+from sitl.state import FlightState
 from vision.geometry import FloatArray, rotation_z
 
 __all__ = [
@@ -652,7 +653,7 @@ class _Target:
         return [px, py, pz], [wx, wy, wz], [ax, ay, az]
 
 
-class UavGuidedAutopilot:
+class UavGuidedAutopilot(HeldLaw):
     """Guided-mode autopilot: ``update(t, state) -> controls`` at the world rate.
 
     Parameters
@@ -688,8 +689,6 @@ class UavGuidedAutopilot:
         self.refusals: Counter[RefusalReason] = Counter()
         self.accepted = 0
         lag = design.mixer.lag_s if design.mixer.lag_s else (0.0,) * m
-        self._calls = 0
-        self._last: dict[str, float] | None = None
         model = design.model
         # PRF heading: the design trim heading, wrapped to (-pi, pi]
         self._psi0 = math.remainder(float(model.x0[6]), 2.0 * math.pi)
@@ -700,7 +699,7 @@ class UavGuidedAutopilot:
         )
         self._v_trim_p = model.v_trim_p
         names, base, L, P, N = design.mixer.matrices(model.trim_controls)
-        self._mix_names = names
+        self._init_held(tuple(names), config.update_every)
         self._mix_a, self._mix_b = L - N, P + N
         # the feed-forward as one product with [v; a] (ERF), plus the trim-velocity offset
         R_p_e = np.eye(3) if self._R_p_e is None else self._R_p_e
@@ -864,41 +863,9 @@ class UavGuidedAutopilot:
         )
         return (tanker.position_e + rel).tolist(), tanker.velocity_e.tolist(), [0.0, 0.0, 0.0]
 
-    def held_commands(self, t: float) -> dict[str, float] | None:
-        """The commands this call holds (between law updates, ``update_every``), or None.
-
-        A non-None return counts as a call of :meth:`update` at ``t`` (which would have
-        returned the same mapping without looking at the state), so the world may skip the
-        state read on those steps (:class:`sitl.world.HoldingAutopilot`).
-        """
-        if self._last is not None and self._calls % self.config.update_every:
-            self._calls += 1
-            return self._last
-        return None
-
-    def update(self, t: float, state: AircraftState) -> dict[str, float]:
-        """Control surface and throttle commands for the current state.
-
-        Parameters
-        ----------
-        t : float, s
-            Simulation time.
-        state : AircraftState
-            UAV state (eq 2, SI, NED).
-
-        Returns
-        -------
-        dict
-            Normalized commands for every control of the aircraft (for
-            ``Aircraft.set_controls``), after mixing, position and rate limits.
-        """
-        return self.update_flight(t, state.flight_state())
-
-    def update_flight(self, t: float, flight: FlightState) -> dict[str, float]:
-        """:meth:`update` on the flight variables alone (``Aircraft.flight_state()``)."""
-        self._calls += 1
-        if self._last is not None and (self._calls - 1) % self.config.update_every:
-            return self._last
+    def _evaluate(self, t: float, flight: FlightState) -> list[float]:
+        """One law update (:class:`sitl.held_law.HeldLaw`): the commands for every control
+        of the aircraft (``control_names``), after mixing, position and rate limits."""
         dt = 0.0 if self._t_prev is None else t - self._t_prev
         dt = dt if dt > 0.0 else 0.0  # max(0, dt) by a comparison (cheaper than max)
         self._t_prev = t
@@ -911,9 +878,8 @@ class UavGuidedAutopilot:
         self._load(*flight, dt, *p, *v, *a, k_f)
         out = self._out
         guided_law.guided_update(self._x, self._c, self._s, self._lim, self._K_y, self._mix, out)
-        # zip stops at the names: the saturation flags follow the commands in ``out``
-        self._last = last = dict(zip(self._mix_names, out.tolist(), strict=False))
-        return last
+        values: list[float] = out[: self._n_controls].tolist()  # then the saturation flags
+        return values
 
 
 def guided_autopilot_for(

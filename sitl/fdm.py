@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import jsbsim
@@ -406,6 +406,46 @@ class Aircraft:
             for set_value in cmd_set[key]:
                 set_value(v)
             commands[key] = v
+
+    def control_writer(self, names: Sequence[str]) -> Callable[[Sequence[float]], None]:
+        """A setter of the controls ``names`` by position: ``write(values)`` is
+        ``set_controls(dict(zip(names, values)))`` with the names looked up once (the
+        world's path for the autopilots' 30-60 Hz commands).
+
+        Raises :class:`UnknownControlError` here for a name the aircraft lacks; ``write``
+        raises what :meth:`set_controls` raises for a bad value (nothing is set then) or
+        for a number of values other than ``len(names)``.
+        """
+        keys = tuple(names)
+        for key in keys:
+            if key not in self._cmd_set:
+                raise UnknownControlError(
+                    f"{self.name} has no control {key!r}; known: {list(self._specs)}"
+                )
+        setters = [self._cmd_set[key] for key in keys]
+        single = [fns[0] for fns in setters] if all(len(f) == 1 for f in setters) else None
+        commands, n = self._commands, len(keys)
+
+        def write(values: Sequence[float]) -> None:
+            try:
+                vals = list(map(float, values))
+            except (TypeError, ValueError):
+                vals = []
+            if len(vals) != n or not math.isfinite(sum(vals)):  # the checks, with the message
+                if len(values) != n:
+                    raise InvalidControlError(f"{n} values for {keys}, got {len(values)}")
+                self.set_controls(dict(zip(keys, values, strict=True)))
+                return
+            if single is not None:
+                for set_value, v in zip(single, vals, strict=True):
+                    set_value(v)
+            else:
+                for fns, v in zip(setters, vals, strict=True):
+                    for set_value in fns:
+                        set_value(v)
+            commands.update(zip(keys, vals, strict=True))
+
+        return write
 
     def _checked_values(self, controls: Mapping[str, float]) -> list[float]:
         """The values of ``controls`` as floats, in order, or the error for the first bad entry.

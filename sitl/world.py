@@ -15,7 +15,10 @@ advances them in lockstep with a fixed step of 1/120 s. Each step, in this order
    ``update_flight(t, flight)`` (:class:`FlightAutopilot`) gets the
    :class:`sitl.state.FlightState` floats instead of the full snapshot (read with
    ``Aircraft.flight_state``, or taken from the cached snapshot when something has read
-   it this step): the same numbers, without the snapshot's arrays and dictionaries;
+   it this step): the same numbers, without the snapshot's arrays and dictionaries. One
+   that also gives its commands as a list in a fixed order (:class:`ValuesAutopilot`, as
+   both autopilots here do through :class:`sitl.held_law.HeldLaw`) has them written by
+   position (``Aircraft.control_writer``), without a mapping per update;
 2. the tanker's wake (if enabled) is evaluated at the UAV's position relative to the
    tanker and applied to the UAV as a wind (induced velocity) and a rolling-moment
    coefficient (``Aircraft.set_wind_ned`` / ``set_wake``; thesis 2.2.3);
@@ -29,7 +32,7 @@ Every random source is seeded from the one ``seed`` (JSBSim's turbulence generat
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
@@ -45,6 +48,7 @@ __all__ = [
     "Autopilot",
     "FlightAutopilot",
     "HoldingAutopilot",
+    "ValuesAutopilot",
     "Vehicle",
     "World",
     "WorldConfig",
@@ -77,6 +81,22 @@ class HoldingAutopilot(Autopilot, Protocol):
         A non-None return counts as that step's call (as if ``update`` had been called and
         returned the same commands) and must be the mapping its last ``update`` returned.
         """
+        ...
+
+
+class ValuesAutopilot(HoldingAutopilot, Protocol):
+    """A :class:`HoldingAutopilot` that also gives its commands as a list in a fixed order
+    (:class:`sitl.held_law.HeldLaw`): the world then writes them by position
+    (``Aircraft.control_writer``), without a mapping per update."""
+
+    control_names: tuple[str, ...]
+
+    def update_values(self, t: float, flight: FlightState) -> list[float]:
+        """``update_flight(t, flight)``'s values, in :attr:`control_names` order."""
+        ...
+
+    def held_values(self, t: float) -> list[float] | None:
+        """``held_commands(t)``'s values (the same list as the last update), or None."""
         ...
 
 
@@ -136,10 +156,28 @@ class _Bound(NamedTuple):
     autopilot: Autopilot
     held_commands: Callable[[float], Mapping[str, float] | None] | None
     update_flight: Callable[[float, FlightState], Mapping[str, float]] | None
+    #: a :class:`ValuesAutopilot`'s ``held_values`` and ``update_values``, and the
+    #: aircraft's writer of its controls (None for other autopilots)
+    values: (
+        tuple[
+            Callable[[float], list[float] | None],
+            Callable[[float, FlightState], list[float]],
+            Callable[[Sequence[float]], None],
+        ]
+        | None
+    )
 
     @classmethod
-    def of(cls, ap: Autopilot) -> _Bound:
-        return cls(ap, getattr(ap, "held_commands", None), getattr(ap, "update_flight", None))
+    def of(cls, ap: Autopilot, aircraft: Aircraft) -> _Bound:
+        held_values = getattr(ap, "held_values", None)
+        update_values = getattr(ap, "update_values", None)
+        names = getattr(ap, "control_names", None)
+        values = None
+        if held_values is not None and update_values is not None and names is not None:
+            values = (held_values, update_values, aircraft.control_writer(names))
+        return cls(
+            ap, getattr(ap, "held_commands", None), getattr(ap, "update_flight", None), values
+        )
 
 
 @dataclass
@@ -212,7 +250,8 @@ class World:
         )
         self._states: dict[int, AircraftState] = {}
         self._flights: dict[int, FlightState] = {}
-        self._applied: dict[int, Mapping[str, float]] = {}  # last commands set, by vehicle
+        # the last commands set, by vehicle (a mapping, or a ValuesAutopilot's list)
+        self._applied: dict[int, Mapping[str, float] | list[float]] = {}
         self._bound: dict[int, _Bound] = {}  # each vehicle's autopilot methods, by vehicle
 
     # -- composition ----------------------------------------------------------------------
@@ -303,7 +342,17 @@ class World:
             key = id(v)
             b = bound.get(key)
             if b is None or b.autopilot is not ap:
-                b = bound[key] = _Bound.of(ap)
+                b = bound[key] = _Bound.of(ap, v.aircraft)
+            if b.values is not None:  # a ValuesAutopilot: its list, written by position
+                held_values, update_values, write = b.values
+                values = held_values(t)
+                if values is None:
+                    values = update_values(t, self.flight_state(v))
+                elif applied.get(key) is values:
+                    continue  # the same commands are already set: no state read, no write
+                write(values)
+                applied[key] = values
+                continue
             hold = b.held_commands
             cmd = hold(t) if hold is not None else None
             if cmd is None:

@@ -429,7 +429,7 @@ def test_autopilot_update_runs_the_compiled_law_on_its_buffers(formation: Format
     out = ap.update(2 / 120.0, st)
     s2, out2 = s_before.copy(), np.zeros_like(ap._out)
     guided_law.guided_update.py_func(ap._x, ap._c, s2, ap._lim, ap._K_y, ap._mix, out2)
-    assert list(out) == list(ap._mix_names)
+    assert list(out) == list(ap.control_names)
     np.testing.assert_allclose(list(out.values()), out2[: len(out)], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(ap._s, s2, rtol=1e-12, atol=1e-12)
     assert np.any(ap.last_input != 0.0)

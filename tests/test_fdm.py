@@ -209,6 +209,28 @@ def test_set_controls_accepts_what_the_per_name_check_accepts() -> None:
     assert ac.get("fcs/tee-r-cmd-norm") == 1e308 and ac.get("fcs/pf-cmd-norm") == 0.25
 
 
+def test_control_writer_sets_as_set_controls_and_refuses_the_same() -> None:
+    """write(values) by position has set_controls' effect (every engine of a multi-engine
+    throttle included) and refuses bad values naming them, setting nothing."""
+    a, b = Aircraft("KC135"), Aircraft("KC135")
+    names = ("throttle", "elevator", "aileron", "rudder")
+    values = [0.8, -0.1, 0.05, -0.02]
+    a.control_writer(names)(values)
+    b.set_controls(dict(zip(names, values, strict=True)))
+    assert a.state().commands == b.state().commands
+    throttles = [a.get(f"fcs/throttle-cmd-norm[{i}]") for i in range(4)]
+    assert throttles == [0.8] * 4
+    write = a.control_writer(names[:2])
+    before = dict(a.state().commands)
+    with pytest.raises(InvalidControlError, match="'elevator'.*nan"):
+        write([0.5, float("nan")])
+    with pytest.raises(InvalidControlError, match="2 values"):
+        write([0.5])
+    assert dict(a.state().commands) == before
+    with pytest.raises(UnknownControlError, match="'pf'"):
+        a.control_writer(("throttle", "pf"))
+
+
 def test_bad_inputs_refused(ice: Aircraft) -> None:
     with pytest.raises(FdmError, match="B52"):
         Aircraft("B52")

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sitl.fdm import DT_S, FdmError
-from sitl.state import AircraftState
+from sitl.held_law import HeldLaw
+from sitl.state import AircraftState, FlightState
 from sitl.world import World, WorldConfig, seed_for
 
 
@@ -148,9 +149,43 @@ def test_held_commands_skip_the_state_read_and_keep_the_trajectory() -> None:
     assert abs(a[-1, 12 + 4]) > 1e-3  # the ramped pitch flap did pitch the UAV (rad/s)
 
 
+class CountingLaw(HeldLaw):
+    """A HeldLaw whose evaluation is its count, on the pitch flap."""
+
+    def __init__(self, every: int) -> None:
+        self._init_held(("pf", "throttle"), every)
+        self.evaluations = 0
+
+    def _evaluate(self, t: float, flight: FlightState) -> list[float]:
+        self.evaluations += 1
+        return [-0.001 * self.evaluations, 0.8]
+
+
+def test_held_law_holds_one_list_and_one_mapping_per_evaluation() -> None:
+    """Held steps return the very list (and mapping) of the update they hold; the world
+    writes the list by position and skips held steps; update_every is checked."""
+    w = World()
+    law = CountingLaw(3)
+    w.uav.autopilot = law
+    w.run(0.1)  # 12 steps: evaluations at steps 0, 3, 6, 9
+    assert law.evaluations == 4 and law._calls == 12
+    assert w.uav.aircraft.state().commands["pf"] == -0.004
+    assert law.held_values(w.time_s) is None  # call 13 is due (not counted when None)
+    values = law.update_values(w.time_s, w.flight_state(w.uav))  # call 13: evaluation 5
+    assert law.evaluations == 5 and law.held_values(w.time_s) is values  # call 14: held
+    m = law.held_commands(w.time_s)  # call 15: held, the mapping of that evaluation
+    assert m == {"pf": -0.005, "throttle": 0.8} and m is law._as_map(values)
+    assert law.held_commands(w.time_s) is None  # call 16 is due
+    assert law.update_values(w.time_s, w.flight_state(w.uav)) is not values
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="update_every"):
+            CountingLaw(bad)  # type: ignore[arg-type]
+
+
 def test_flight_autopilots_fly_as_through_the_snapshot() -> None:
-    """The world hands the autopilots with update_flight the FlightState floats; the
-    trajectory equals the one through update(t, state), bit for bit."""
+    """The world hands the autopilots with update_flight the FlightState floats and
+    writes their command lists by position (ValuesAutopilot); the trajectory equals the
+    one through update(t, state) and set_controls, bit for bit."""
     from sitl.bench.dynamics import _autopilots, _tanker_autopilot
 
     class SnapshotOnly:  # the same autopilot without update_flight
@@ -165,7 +200,7 @@ def test_flight_autopilots_fly_as_through_the_snapshot() -> None:
         w = World(WorldConfig(turbulence="light"))
         w.tanker.autopilot = _tanker_autopilot(w)
         w.uav.autopilot, feed = _autopilots(w)
-        assert feed is not None and hasattr(w.uav.autopilot, "update_flight")
+        assert feed is not None and hasattr(w.uav.autopilot, "update_values")
         if wrap:
             w.tanker.autopilot = SnapshotOnly(w.tanker.autopilot)
             w.uav.autopilot = SnapshotOnly(w.uav.autopilot)
