@@ -302,6 +302,9 @@
       </channel>
   </flight_control>
 
+  <!-- One function per axis: the coefficient's terms summed, times qbar S (b, c). JSBSim
+       evaluates every function and its properties at every step; as separate products
+       (each with qbar and S) the terms cost about a third of the model's step. -->
   <aerodynamics>
     <property value="0">aero/wake/dCD</property>
     <property value="0">aero/wake/dCY</property>
@@ -310,656 +313,408 @@
     <property value="0">aero/wake/dCm</property>
     <property value="0">aero/wake/dCn</property>
     <axis name="DRAG">
-      <function name="aero/coefficient/CD0">
-        <description>zero-lift drag, clean, internal carriage (estimate)</description>
+      <function name="aero/coefficient/CD">
+        <description>CD drag: the sum of the terms below (each with its source or assumption) times qbar S</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
-          <value>0.016</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_alpha2">
-        <description>lift-dependent drag, CD = k alpha^2, k = 0.7 CL_alpha (30% leading-edge suction, estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/alpha-rad</property>
-          <property>aero/alpha-rad</property>
-          <value>1.47</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_beta2">
-        <description>drag due to sideslip (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/beta-rad</property>
-          <property>aero/beta-rad</property>
-          <value>0.3</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_teer">
-        <description>drag due to tee-r (quadratic)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/tee-r-pos-rad</property>
-          <property>fcs/tee-r-pos-rad</property>
-          <value>0.25</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_teel">
-        <description>drag due to tee-l (quadratic)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/tee-l-pos-rad</property>
-          <property>fcs/tee-l-pos-rad</property>
-          <value>0.25</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_pf">
-        <description>drag due to pf (quadratic)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/pf-pos-rad</property>
-          <property>fcs/pf-pos-rad</property>
-          <value>0.2</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_amtr">
-        <description>drag due to amt-r (linear, one-sided surface)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/amt-r-pos-rad</property>
-          <value>0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_amtl">
-        <description>drag due to amt-l (linear, one-sided surface)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/amt-l-pos-rad</property>
-          <value>0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_lefl">
-        <description>drag due to lef-l (quadratic)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/lef-l-pos-rad</property>
-          <property>fcs/lef-l-pos-rad</property>
-          <value>0.05</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_lefr">
-        <description>drag due to lef-r (quadratic)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/lef-r-pos-rad</property>
-          <property>fcs/lef-r-pos-rad</property>
-          <value>0.05</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_ssdl">
-        <description>drag due to ssd-l (linear, one-sided surface)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/ssd-l-pos-rad</property>
-          <value>0.05</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_ssdr">
-        <description>drag due to ssd-r (linear, one-sided surface)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/ssd-r-pos-rad</property>
-          <value>0.05</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCD_wake">
-        <description>CD increment from the tanker wake (set by sitl.fdm; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/wake/dCD</property>
-          <value>1.0</value>
+          <sum>
+            <!-- CD0: zero-lift drag, clean, internal carriage (estimate) -->
+            <value>0.016</value>
+            <!-- CD_alpha2: lift-dependent drag, CD = k alpha^2, k = 0.7 CL_alpha (30% leading-edge suction, estimate) -->
+            <product>
+              <property>aero/alpha-rad</property>
+              <property>aero/alpha-rad</property>
+              <value>1.47</value>
+            </product>
+            <!-- CD_beta2: drag due to sideslip (estimate) -->
+            <product>
+              <property>aero/beta-rad</property>
+              <property>aero/beta-rad</property>
+              <value>0.3</value>
+            </product>
+            <!-- CD_teer: drag due to tee-r (quadratic) -->
+            <product>
+              <property>fcs/tee-r-pos-rad</property>
+              <property>fcs/tee-r-pos-rad</property>
+              <value>0.25</value>
+            </product>
+            <!-- CD_teel: drag due to tee-l (quadratic) -->
+            <product>
+              <property>fcs/tee-l-pos-rad</property>
+              <property>fcs/tee-l-pos-rad</property>
+              <value>0.25</value>
+            </product>
+            <!-- CD_pf: drag due to pf (quadratic) -->
+            <product>
+              <property>fcs/pf-pos-rad</property>
+              <property>fcs/pf-pos-rad</property>
+              <value>0.2</value>
+            </product>
+            <!-- CD_amtr: drag due to amt-r (linear, one-sided surface) -->
+            <product>
+              <property>fcs/amt-r-pos-rad</property>
+              <value>0.06</value>
+            </product>
+            <!-- CD_amtl: drag due to amt-l (linear, one-sided surface) -->
+            <product>
+              <property>fcs/amt-l-pos-rad</property>
+              <value>0.06</value>
+            </product>
+            <!-- CD_lefl: drag due to lef-l (quadratic) -->
+            <product>
+              <property>fcs/lef-l-pos-rad</property>
+              <property>fcs/lef-l-pos-rad</property>
+              <value>0.05</value>
+            </product>
+            <!-- CD_lefr: drag due to lef-r (quadratic) -->
+            <product>
+              <property>fcs/lef-r-pos-rad</property>
+              <property>fcs/lef-r-pos-rad</property>
+              <value>0.05</value>
+            </product>
+            <!-- CD_ssdl: drag due to ssd-l (linear, one-sided surface) -->
+            <product>
+              <property>fcs/ssd-l-pos-rad</property>
+              <value>0.05</value>
+            </product>
+            <!-- CD_ssdr: drag due to ssd-r (linear, one-sided surface) -->
+            <product>
+              <property>fcs/ssd-r-pos-rad</property>
+              <value>0.05</value>
+            </product>
+            <!-- dCD_wake: CD increment from the tanker wake (set by sitl.fdm; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCD</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="SIDE">
-      <function name="aero/coefficient/CY_beta">
-        <description>side force due to sideslip, no vertical tail (estimate)</description>
+      <function name="aero/coefficient/CY">
+        <description>CY side force: the sum of the terms below (each with its source or assumption) times qbar S</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
-          <property>aero/beta-rad</property>
-          <value>-0.25</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CY_amtr">
-        <description>CY due to amt-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/amt-r-pos-rad</property>
-          <value>0.03</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CY_amtl">
-        <description>CY due to amt-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/amt-l-pos-rad</property>
-          <value>-0.03</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCY_wake">
-        <description>CY increment from the tanker wake (set by sitl.fdm; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/wake/dCY</property>
-          <value>1.0</value>
+          <sum>
+            <!-- CY_beta: side force due to sideslip, no vertical tail (estimate) -->
+            <product>
+              <property>aero/beta-rad</property>
+              <value>-0.25</value>
+            </product>
+            <!-- CY_amtr: CY due to amt-r -->
+            <product>
+              <property>fcs/amt-r-pos-rad</property>
+              <value>0.03</value>
+            </product>
+            <!-- CY_amtl: CY due to amt-l -->
+            <product>
+              <property>fcs/amt-l-pos-rad</property>
+              <value>-0.03</value>
+            </product>
+            <!-- dCY_wake: CY increment from the tanker wake (set by sitl.fdm; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCY</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="LIFT">
-      <function name="aero/coefficient/CL_alpha">
-        <description>lift curve slope of the 65 deg delta at Mach 0.65 (estimate: slender-wing pi A/2 = 2.7 less compressibility and thickness effects)</description>
+      <function name="aero/coefficient/CL">
+        <description>CL lift: the sum of the terms below (each with its source or assumption) times qbar S</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
-          <property>aero/alpha-rad</property>
-          <value>2.1</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_q">
-        <description>lift due to pitch rate (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/ci2vel</property>
-          <property>velocities/q-aero-rad_sec</property>
-          <value>1.5</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_teer">
-        <description>CL due to tee-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/tee-r-pos-rad</property>
-          <value>0.3</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_teel">
-        <description>CL due to tee-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/tee-l-pos-rad</property>
-          <value>0.3</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_pf">
-        <description>CL due to pf</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/pf-pos-rad</property>
-          <value>0.1</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_amtr">
-        <description>CL due to amt-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/amt-r-pos-rad</property>
-          <value>-0.03</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_amtl">
-        <description>CL due to amt-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/amt-l-pos-rad</property>
-          <value>-0.03</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_lefl">
-        <description>CL due to lef-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/lef-l-pos-rad</property>
-          <value>0.04</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_lefr">
-        <description>CL due to lef-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/lef-r-pos-rad</property>
-          <value>0.04</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_ssdl">
-        <description>CL due to ssd-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/ssd-l-pos-rad</property>
-          <value>-0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_ssdr">
-        <description>CL due to ssd-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/ssd-r-pos-rad</property>
-          <value>-0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCL_wake">
-        <description>CL increment from the tanker wake (set by sitl.fdm; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/wake/dCL</property>
-          <value>1.0</value>
+          <sum>
+            <!-- CL_alpha: lift curve slope of the 65 deg delta at Mach 0.65 (estimate: slender-wing pi A/2 = 2.7 less compressibility and thickness effects) -->
+            <product>
+              <property>aero/alpha-rad</property>
+              <value>2.1</value>
+            </product>
+            <!-- CL_q: lift due to pitch rate (estimate) -->
+            <product>
+              <property>aero/ci2vel</property>
+              <property>velocities/q-aero-rad_sec</property>
+              <value>1.5</value>
+            </product>
+            <!-- CL_teer: CL due to tee-r -->
+            <product>
+              <property>fcs/tee-r-pos-rad</property>
+              <value>0.3</value>
+            </product>
+            <!-- CL_teel: CL due to tee-l -->
+            <product>
+              <property>fcs/tee-l-pos-rad</property>
+              <value>0.3</value>
+            </product>
+            <!-- CL_pf: CL due to pf -->
+            <product>
+              <property>fcs/pf-pos-rad</property>
+              <value>0.1</value>
+            </product>
+            <!-- CL_amtr: CL due to amt-r -->
+            <product>
+              <property>fcs/amt-r-pos-rad</property>
+              <value>-0.03</value>
+            </product>
+            <!-- CL_amtl: CL due to amt-l -->
+            <product>
+              <property>fcs/amt-l-pos-rad</property>
+              <value>-0.03</value>
+            </product>
+            <!-- CL_lefl: CL due to lef-l -->
+            <product>
+              <property>fcs/lef-l-pos-rad</property>
+              <value>0.04</value>
+            </product>
+            <!-- CL_lefr: CL due to lef-r -->
+            <product>
+              <property>fcs/lef-r-pos-rad</property>
+              <value>0.04</value>
+            </product>
+            <!-- CL_ssdl: CL due to ssd-l -->
+            <product>
+              <property>fcs/ssd-l-pos-rad</property>
+              <value>-0.06</value>
+            </product>
+            <!-- CL_ssdr: CL due to ssd-r -->
+            <product>
+              <property>fcs/ssd-r-pos-rad</property>
+              <value>-0.06</value>
+            </product>
+            <!-- dCL_wake: CL increment from the tanker wake (set by sitl.fdm; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCL</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="ROLL">
-      <function name="aero/coefficient/Cl_beta">
-        <description>dihedral effect of the swept delta (estimate)</description>
+      <function name="aero/coefficient/Cl">
+        <description>Cl rolling moment: the sum of the terms below (each with its source or assumption) times qbar S b</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
           <property>metrics/bw-ft</property>
-          <property>aero/beta-rad</property>
-          <value>-0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_p">
-        <description>roll damping (estimate, slender delta)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/bi2vel</property>
-          <property>velocities/p-aero-rad_sec</property>
-          <value>-0.25</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_r">
-        <description>roll due to yaw rate (estimate, about CL/2)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/bi2vel</property>
-          <property>velocities/r-aero-rad_sec</property>
-          <value>0.08</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_teer">
-        <description>Cl due to tee-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/tee-r-pos-rad</property>
-          <value>-0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_teel">
-        <description>Cl due to tee-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/tee-l-pos-rad</property>
-          <value>0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_amtr">
-        <description>Cl due to amt-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/amt-r-pos-rad</property>
-          <value>0.02</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_amtl">
-        <description>Cl due to amt-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/amt-l-pos-rad</property>
-          <value>-0.02</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_lefl">
-        <description>Cl due to lef-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/lef-l-pos-rad</property>
-          <value>0.01</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_lefr">
-        <description>Cl due to lef-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/lef-r-pos-rad</property>
-          <value>-0.01</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_ssdl">
-        <description>Cl due to ssd-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/ssd-l-pos-rad</property>
-          <value>-0.05</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_ssdr">
-        <description>Cl due to ssd-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/ssd-r-pos-rad</property>
-          <value>0.05</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCl_wake">
-        <description>Cl increment from the tanker wake (set by sitl.fdm; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/wake/dCl</property>
-          <value>1.0</value>
+          <sum>
+            <!-- Cl_beta: dihedral effect of the swept delta (estimate) -->
+            <product>
+              <property>aero/beta-rad</property>
+              <value>-0.06</value>
+            </product>
+            <!-- Cl_p: roll damping (estimate, slender delta) -->
+            <product>
+              <property>aero/bi2vel</property>
+              <property>velocities/p-aero-rad_sec</property>
+              <value>-0.25</value>
+            </product>
+            <!-- Cl_r: roll due to yaw rate (estimate, about CL/2) -->
+            <product>
+              <property>aero/bi2vel</property>
+              <property>velocities/r-aero-rad_sec</property>
+              <value>0.08</value>
+            </product>
+            <!-- Cl_teer: Cl due to tee-r -->
+            <product>
+              <property>fcs/tee-r-pos-rad</property>
+              <value>-0.06</value>
+            </product>
+            <!-- Cl_teel: Cl due to tee-l -->
+            <product>
+              <property>fcs/tee-l-pos-rad</property>
+              <value>0.06</value>
+            </product>
+            <!-- Cl_amtr: Cl due to amt-r -->
+            <product>
+              <property>fcs/amt-r-pos-rad</property>
+              <value>0.02</value>
+            </product>
+            <!-- Cl_amtl: Cl due to amt-l -->
+            <product>
+              <property>fcs/amt-l-pos-rad</property>
+              <value>-0.02</value>
+            </product>
+            <!-- Cl_lefl: Cl due to lef-l -->
+            <product>
+              <property>fcs/lef-l-pos-rad</property>
+              <value>0.01</value>
+            </product>
+            <!-- Cl_lefr: Cl due to lef-r -->
+            <product>
+              <property>fcs/lef-r-pos-rad</property>
+              <value>-0.01</value>
+            </product>
+            <!-- Cl_ssdl: Cl due to ssd-l -->
+            <product>
+              <property>fcs/ssd-l-pos-rad</property>
+              <value>-0.05</value>
+            </product>
+            <!-- Cl_ssdr: Cl due to ssd-r -->
+            <product>
+              <property>fcs/ssd-r-pos-rad</property>
+              <value>0.05</value>
+            </product>
+            <!-- dCl_wake: Cl increment from the tanker wake (set by sitl.fdm; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCl</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="PITCH">
-      <function name="aero/coefficient/Cm0">
-        <description>pitching moment at zero alpha about the CG (estimate)</description>
+      <function name="aero/coefficient/Cm">
+        <description>Cm pitching moment: the sum of the terms below (each with its source or assumption) times qbar S c</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
           <property>metrics/cbarw-ft</property>
-          <value>0.004</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_alpha">
-        <description>static pitch stability about the CG: about 4% MAC margin (assumption, see header)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>aero/alpha-rad</property>
-          <value>-0.08</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_q">
-        <description>pitch damping, tailless (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>aero/ci2vel</property>
-          <property>velocities/q-aero-rad_sec</property>
-          <value>-1.2</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_teer">
-        <description>Cm due to tee-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/tee-r-pos-rad</property>
-          <value>-0.12</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_teel">
-        <description>Cm due to tee-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/tee-l-pos-rad</property>
-          <value>-0.12</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_pf">
-        <description>Cm due to pf</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/pf-pos-rad</property>
-          <value>-0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_amtr">
-        <description>Cm due to amt-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/amt-r-pos-rad</property>
-          <value>0.01</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_amtl">
-        <description>Cm due to amt-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/amt-l-pos-rad</property>
-          <value>0.01</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_lefl">
-        <description>Cm due to lef-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/lef-l-pos-rad</property>
-          <value>0.02</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_lefr">
-        <description>Cm due to lef-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/lef-r-pos-rad</property>
-          <value>0.02</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_ssdl">
-        <description>Cm due to ssd-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/ssd-l-pos-rad</property>
-          <value>0.005</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_ssdr">
-        <description>Cm due to ssd-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/ssd-r-pos-rad</property>
-          <value>0.005</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCm_wake">
-        <description>Cm increment from the tanker wake (set by sitl.fdm; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>aero/wake/dCm</property>
-          <value>1.0</value>
+          <sum>
+            <!-- Cm0: pitching moment at zero alpha about the CG (estimate) -->
+            <value>0.004</value>
+            <!-- Cm_alpha: static pitch stability about the CG: about 4% MAC margin (assumption, see header) -->
+            <product>
+              <property>aero/alpha-rad</property>
+              <value>-0.08</value>
+            </product>
+            <!-- Cm_q: pitch damping, tailless (estimate) -->
+            <product>
+              <property>aero/ci2vel</property>
+              <property>velocities/q-aero-rad_sec</property>
+              <value>-1.2</value>
+            </product>
+            <!-- Cm_teer: Cm due to tee-r -->
+            <product>
+              <property>fcs/tee-r-pos-rad</property>
+              <value>-0.12</value>
+            </product>
+            <!-- Cm_teel: Cm due to tee-l -->
+            <product>
+              <property>fcs/tee-l-pos-rad</property>
+              <value>-0.12</value>
+            </product>
+            <!-- Cm_pf: Cm due to pf -->
+            <product>
+              <property>fcs/pf-pos-rad</property>
+              <value>-0.06</value>
+            </product>
+            <!-- Cm_amtr: Cm due to amt-r -->
+            <product>
+              <property>fcs/amt-r-pos-rad</property>
+              <value>0.01</value>
+            </product>
+            <!-- Cm_amtl: Cm due to amt-l -->
+            <product>
+              <property>fcs/amt-l-pos-rad</property>
+              <value>0.01</value>
+            </product>
+            <!-- Cm_lefl: Cm due to lef-l -->
+            <product>
+              <property>fcs/lef-l-pos-rad</property>
+              <value>0.02</value>
+            </product>
+            <!-- Cm_lefr: Cm due to lef-r -->
+            <product>
+              <property>fcs/lef-r-pos-rad</property>
+              <value>0.02</value>
+            </product>
+            <!-- Cm_ssdl: Cm due to ssd-l -->
+            <product>
+              <property>fcs/ssd-l-pos-rad</property>
+              <value>0.005</value>
+            </product>
+            <!-- Cm_ssdr: Cm due to ssd-r -->
+            <product>
+              <property>fcs/ssd-r-pos-rad</property>
+              <value>0.005</value>
+            </product>
+            <!-- dCm_wake: Cm increment from the tanker wake (set by sitl.fdm; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCm</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="YAW">
-      <function name="aero/coefficient/Cn_beta">
-        <description>weathercock stability (assumption, see header: published bare airframe is slightly unstable)</description>
+      <function name="aero/coefficient/Cn">
+        <description>Cn yawing moment: the sum of the terms below (each with its source or assumption) times qbar S b</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
           <property>metrics/bw-ft</property>
-          <property>aero/beta-rad</property>
-          <value>0.01</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_p">
-        <description>yaw due to roll rate (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/bi2vel</property>
-          <property>velocities/p-aero-rad_sec</property>
-          <value>-0.02</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_r">
-        <description>yaw damping, no vertical tail (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/bi2vel</property>
-          <property>velocities/r-aero-rad_sec</property>
-          <value>-0.1</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_teer">
-        <description>Cn due to tee-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/tee-r-pos-rad</property>
-          <value>0.006</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_teel">
-        <description>Cn due to tee-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/tee-l-pos-rad</property>
-          <value>-0.006</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_amtr">
-        <description>Cn due to amt-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/amt-r-pos-rad</property>
-          <value>0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_amtl">
-        <description>Cn due to amt-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/amt-l-pos-rad</property>
-          <value>-0.06</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_lefl">
-        <description>Cn due to lef-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/lef-l-pos-rad</property>
-          <value>-0.004</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_lefr">
-        <description>Cn due to lef-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/lef-r-pos-rad</property>
-          <value>0.004</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_ssdl">
-        <description>Cn due to ssd-l</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/ssd-l-pos-rad</property>
-          <value>-0.02</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_ssdr">
-        <description>Cn due to ssd-r</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/ssd-r-pos-rad</property>
-          <value>0.02</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCn_wake">
-        <description>Cn increment from the tanker wake (set by sitl.fdm; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/wake/dCn</property>
-          <value>1.0</value>
+          <sum>
+            <!-- Cn_beta: weathercock stability (assumption, see header: published bare airframe is slightly unstable) -->
+            <product>
+              <property>aero/beta-rad</property>
+              <value>0.01</value>
+            </product>
+            <!-- Cn_p: yaw due to roll rate (estimate) -->
+            <product>
+              <property>aero/bi2vel</property>
+              <property>velocities/p-aero-rad_sec</property>
+              <value>-0.02</value>
+            </product>
+            <!-- Cn_r: yaw damping, no vertical tail (estimate) -->
+            <product>
+              <property>aero/bi2vel</property>
+              <property>velocities/r-aero-rad_sec</property>
+              <value>-0.1</value>
+            </product>
+            <!-- Cn_teer: Cn due to tee-r -->
+            <product>
+              <property>fcs/tee-r-pos-rad</property>
+              <value>0.006</value>
+            </product>
+            <!-- Cn_teel: Cn due to tee-l -->
+            <product>
+              <property>fcs/tee-l-pos-rad</property>
+              <value>-0.006</value>
+            </product>
+            <!-- Cn_amtr: Cn due to amt-r -->
+            <product>
+              <property>fcs/amt-r-pos-rad</property>
+              <value>0.06</value>
+            </product>
+            <!-- Cn_amtl: Cn due to amt-l -->
+            <product>
+              <property>fcs/amt-l-pos-rad</property>
+              <value>-0.06</value>
+            </product>
+            <!-- Cn_lefl: Cn due to lef-l -->
+            <product>
+              <property>fcs/lef-l-pos-rad</property>
+              <value>-0.004</value>
+            </product>
+            <!-- Cn_lefr: Cn due to lef-r -->
+            <product>
+              <property>fcs/lef-r-pos-rad</property>
+              <value>0.004</value>
+            </product>
+            <!-- Cn_ssdl: Cn due to ssd-l -->
+            <product>
+              <property>fcs/ssd-l-pos-rad</property>
+              <value>-0.02</value>
+            </product>
+            <!-- Cn_ssdr: Cn due to ssd-r -->
+            <product>
+              <property>fcs/ssd-r-pos-rad</property>
+              <value>0.02</value>
+            </product>
+            <!-- dCn_wake: Cn increment from the tanker wake (set by sitl.fdm; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCn</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>

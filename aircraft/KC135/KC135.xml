@@ -195,6 +195,9 @@
       </channel>
   </flight_control>
 
+  <!-- One function per axis: the coefficient's terms summed, times qbar S (b, c). JSBSim
+       evaluates every function and its properties at every step; as separate products
+       (each with qbar and S) the terms cost about a third of the model's step. -->
   <aerodynamics>
     <property value="0">aero/wake/dCD</property>
     <property value="0">aero/wake/dCY</property>
@@ -203,327 +206,232 @@
     <property value="0">aero/wake/dCm</property>
     <property value="0">aero/wake/dCn</property>
     <axis name="DRAG">
-      <function name="aero/coefficient/CD0">
-        <description>drag at alpha = 0: CD_min 0.020 plus K CL0^2 (estimate, 707/C-135 class)</description>
+      <function name="aero/coefficient/CD">
+        <description>CD drag: the sum of the terms below (each with its source or assumption) times qbar S</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
-          <value>0.02127</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_alpha">
-        <description>lift-dependent drag, linear part 2 K CL0 CL_alpha (K = 1/(pi A e), e = 0.8)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/alpha-rad</property>
-          <value>0.0848</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_alpha2">
-        <description>lift-dependent drag, quadratic part K CL_alpha^2</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/alpha-rad</property>
-          <property>aero/alpha-rad</property>
-          <value>1.4125</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_beta2">
-        <description>drag due to sideslip (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/beta-rad</property>
-          <property>aero/beta-rad</property>
-          <value>0.25</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CD_de2">
-        <description>drag due to elevator (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/elevator-pos-rad</property>
-          <property>fcs/elevator-pos-rad</property>
-          <value>0.1</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCD_wake">
-        <description>CD increment hook (sitl.fdm.set_wake; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/wake/dCD</property>
-          <value>1.0</value>
+          <sum>
+            <!-- CD0: drag at alpha = 0: CD_min 0.020 plus K CL0^2 (estimate, 707/C-135 class) -->
+            <value>0.02127</value>
+            <!-- CD_alpha: lift-dependent drag, linear part 2 K CL0 CL_alpha (K = 1/(pi A e), e = 0.8) -->
+            <product>
+              <property>aero/alpha-rad</property>
+              <value>0.0848</value>
+            </product>
+            <!-- CD_alpha2: lift-dependent drag, quadratic part K CL_alpha^2 -->
+            <product>
+              <property>aero/alpha-rad</property>
+              <property>aero/alpha-rad</property>
+              <value>1.4125</value>
+            </product>
+            <!-- CD_beta2: drag due to sideslip (estimate) -->
+            <product>
+              <property>aero/beta-rad</property>
+              <property>aero/beta-rad</property>
+              <value>0.25</value>
+            </product>
+            <!-- CD_de2: drag due to elevator (estimate) -->
+            <product>
+              <property>fcs/elevator-pos-rad</property>
+              <property>fcs/elevator-pos-rad</property>
+              <value>0.1</value>
+            </product>
+            <!-- dCD_wake: CD increment hook (sitl.fdm.set_wake; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCD</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="SIDE">
-      <function name="aero/coefficient/CY_beta">
-        <description>side force due to sideslip (estimate, 747-class scaled)</description>
+      <function name="aero/coefficient/CY">
+        <description>CY side force: the sum of the terms below (each with its source or assumption) times qbar S</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
-          <property>aero/beta-rad</property>
-          <value>-0.9</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CY_dr">
-        <description>side force due to rudder (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/rudder-pos-rad</property>
-          <value>0.15</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCY_wake">
-        <description>CY increment hook (sitl.fdm.set_wake; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/wake/dCY</property>
-          <value>1.0</value>
+          <sum>
+            <!-- CY_beta: side force due to sideslip (estimate, 747-class scaled) -->
+            <product>
+              <property>aero/beta-rad</property>
+              <value>-0.9</value>
+            </product>
+            <!-- CY_dr: side force due to rudder (estimate) -->
+            <product>
+              <property>fcs/rudder-pos-rad</property>
+              <value>0.15</value>
+            </product>
+            <!-- dCY_wake: CY increment hook (sitl.fdm.set_wake; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCY</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="LIFT">
-      <function name="aero/coefficient/CL0">
-        <description>lift at alpha = 0 (wing incidence and camber, estimate)</description>
+      <function name="aero/coefficient/CL">
+        <description>CL lift: the sum of the terms below (each with its source or assumption) times qbar S</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
-          <value>0.15</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_alpha">
-        <description>lift curve slope at Mach 0.65 (DATCOM/Helmbold for A = 7.0, 35 deg sweep: 4.6 for the wing, plus tail)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/alpha-rad</property>
-          <value>5.0</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_q">
-        <description>lift due to pitch rate (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/ci2vel</property>
-          <property>velocities/q-aero-rad_sec</property>
-          <value>5.0</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/CL_de">
-        <description>lift due to elevator (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>fcs/elevator-pos-rad</property>
-          <value>0.35</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCL_wake">
-        <description>CL increment hook (sitl.fdm.set_wake; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>aero/wake/dCL</property>
-          <value>1.0</value>
+          <sum>
+            <!-- CL0: lift at alpha = 0 (wing incidence and camber, estimate) -->
+            <value>0.15</value>
+            <!-- CL_alpha: lift curve slope at Mach 0.65 (DATCOM/Helmbold for A = 7.0, 35 deg sweep: 4.6 for the wing, plus tail) -->
+            <product>
+              <property>aero/alpha-rad</property>
+              <value>5.0</value>
+            </product>
+            <!-- CL_q: lift due to pitch rate (estimate) -->
+            <product>
+              <property>aero/ci2vel</property>
+              <property>velocities/q-aero-rad_sec</property>
+              <value>5.0</value>
+            </product>
+            <!-- CL_de: lift due to elevator (estimate) -->
+            <product>
+              <property>fcs/elevator-pos-rad</property>
+              <value>0.35</value>
+            </product>
+            <!-- dCL_wake: CL increment hook (sitl.fdm.set_wake; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCL</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="ROLL">
-      <function name="aero/coefficient/Cl_beta">
-        <description>dihedral effect, 35 deg sweep and 7 deg dihedral (estimate)</description>
+      <function name="aero/coefficient/Cl">
+        <description>Cl rolling moment: the sum of the terms below (each with its source or assumption) times qbar S b</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
           <property>metrics/bw-ft</property>
-          <property>aero/beta-rad</property>
-          <value>-0.15</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_p">
-        <description>roll damping (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/bi2vel</property>
-          <property>velocities/p-aero-rad_sec</property>
-          <value>-0.35</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_r">
-        <description>roll due to yaw rate (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/bi2vel</property>
-          <property>velocities/r-aero-rad_sec</property>
-          <value>0.15</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_da">
-        <description>roll due to aileron (estimate; + aileron rolls right)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/aileron-pos-rad</property>
-          <value>0.08</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cl_dr">
-        <description>roll due to rudder (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/rudder-pos-rad</property>
-          <value>0.01</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCl_wake">
-        <description>Cl increment hook (sitl.fdm.set_wake; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/wake/dCl</property>
-          <value>1.0</value>
+          <sum>
+            <!-- Cl_beta: dihedral effect, 35 deg sweep and 7 deg dihedral (estimate) -->
+            <product>
+              <property>aero/beta-rad</property>
+              <value>-0.15</value>
+            </product>
+            <!-- Cl_p: roll damping (estimate) -->
+            <product>
+              <property>aero/bi2vel</property>
+              <property>velocities/p-aero-rad_sec</property>
+              <value>-0.35</value>
+            </product>
+            <!-- Cl_r: roll due to yaw rate (estimate) -->
+            <product>
+              <property>aero/bi2vel</property>
+              <property>velocities/r-aero-rad_sec</property>
+              <value>0.15</value>
+            </product>
+            <!-- Cl_da: roll due to aileron (estimate; + aileron rolls right) -->
+            <product>
+              <property>fcs/aileron-pos-rad</property>
+              <value>0.08</value>
+            </product>
+            <!-- Cl_dr: roll due to rudder (estimate) -->
+            <product>
+              <property>fcs/rudder-pos-rad</property>
+              <value>0.01</value>
+            </product>
+            <!-- dCl_wake: Cl increment hook (sitl.fdm.set_wake; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCl</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="PITCH">
-      <function name="aero/coefficient/Cm0">
-        <description>pitching moment at alpha = 0 about the CG (estimate)</description>
+      <function name="aero/coefficient/Cm">
+        <description>Cm pitching moment: the sum of the terms below (each with its source or assumption) times qbar S c</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
           <property>metrics/cbarw-ft</property>
-          <value>0.02</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_alpha">
-        <description>static stability about the CG, static margin 16% MAC (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>aero/alpha-rad</property>
-          <value>-0.8</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_q">
-        <description>pitch damping (747-class value)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>aero/ci2vel</property>
-          <property>velocities/q-aero-rad_sec</property>
-          <value>-20.0</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_adot">
-        <description>pitch damping due to alpha rate (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>aero/ci2vel</property>
-          <property>aero/alphadot-rad_sec</property>
-          <value>-6.0</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cm_de">
-        <description>pitching moment due to elevator (estimate; + elevator = nose down)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>fcs/elevator-pos-rad</property>
-          <value>-1.3</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCm_wake">
-        <description>Cm increment hook (sitl.fdm.set_wake; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/cbarw-ft</property>
-          <property>aero/wake/dCm</property>
-          <value>1.0</value>
+          <sum>
+            <!-- Cm0: pitching moment at alpha = 0 about the CG (estimate) -->
+            <value>0.02</value>
+            <!-- Cm_alpha: static stability about the CG, static margin 16% MAC (estimate) -->
+            <product>
+              <property>aero/alpha-rad</property>
+              <value>-0.8</value>
+            </product>
+            <!-- Cm_q: pitch damping (747-class value) -->
+            <product>
+              <property>aero/ci2vel</property>
+              <property>velocities/q-aero-rad_sec</property>
+              <value>-20.0</value>
+            </product>
+            <!-- Cm_adot: pitch damping due to alpha rate (estimate) -->
+            <product>
+              <property>aero/ci2vel</property>
+              <property>aero/alphadot-rad_sec</property>
+              <value>-6.0</value>
+            </product>
+            <!-- Cm_de: pitching moment due to elevator (estimate; + elevator = nose down) -->
+            <product>
+              <property>fcs/elevator-pos-rad</property>
+              <value>-1.3</value>
+            </product>
+            <!-- dCm_wake: Cm increment hook (sitl.fdm.set_wake; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCm</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
     <axis name="YAW">
-      <function name="aero/coefficient/Cn_beta">
-        <description>weathercock stability (estimate, 747-class)</description>
+      <function name="aero/coefficient/Cn">
+        <description>Cn yawing moment: the sum of the terms below (each with its source or assumption) times qbar S b</description>
         <product>
           <property>aero/qbar-psf</property>
           <property>metrics/Sw-sqft</property>
           <property>metrics/bw-ft</property>
-          <property>aero/beta-rad</property>
-          <value>0.14</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_p">
-        <description>yaw due to roll rate (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/bi2vel</property>
-          <property>velocities/p-aero-rad_sec</property>
-          <value>-0.05</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_r">
-        <description>yaw damping (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/bi2vel</property>
-          <property>velocities/r-aero-rad_sec</property>
-          <value>-0.25</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_da">
-        <description>adverse yaw due to aileron (estimate)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/aileron-pos-rad</property>
-          <value>-0.005</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/Cn_dr">
-        <description>yaw due to rudder (estimate; + rudder = nose left)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>fcs/rudder-pos-rad</property>
-          <value>-0.1</value>
-        </product>
-      </function>
-      <function name="aero/coefficient/dCn_wake">
-        <description>Cn increment hook (sitl.fdm.set_wake; thesis 2.2.3)</description>
-        <product>
-          <property>aero/qbar-psf</property>
-          <property>metrics/Sw-sqft</property>
-          <property>metrics/bw-ft</property>
-          <property>aero/wake/dCn</property>
-          <value>1.0</value>
+          <sum>
+            <!-- Cn_beta: weathercock stability (estimate, 747-class) -->
+            <product>
+              <property>aero/beta-rad</property>
+              <value>0.14</value>
+            </product>
+            <!-- Cn_p: yaw due to roll rate (estimate) -->
+            <product>
+              <property>aero/bi2vel</property>
+              <property>velocities/p-aero-rad_sec</property>
+              <value>-0.05</value>
+            </product>
+            <!-- Cn_r: yaw damping (estimate) -->
+            <product>
+              <property>aero/bi2vel</property>
+              <property>velocities/r-aero-rad_sec</property>
+              <value>-0.25</value>
+            </product>
+            <!-- Cn_da: adverse yaw due to aileron (estimate) -->
+            <product>
+              <property>fcs/aileron-pos-rad</property>
+              <value>-0.005</value>
+            </product>
+            <!-- Cn_dr: yaw due to rudder (estimate; + rudder = nose left) -->
+            <product>
+              <property>fcs/rudder-pos-rad</property>
+              <value>-0.1</value>
+            </product>
+            <!-- dCn_wake: Cn increment hook (sitl.fdm.set_wake; thesis 2.2.3) -->
+            <product>
+              <property>aero/wake/dCn</property>
+              <value>1.0</value>
+            </product>
+          </sum>
         </product>
       </function>
     </axis>
