@@ -21,9 +21,7 @@ frozen while a command saturates.
 
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass, field
-from functools import partial
 
 import numpy as np
 
@@ -31,6 +29,7 @@ from sitl import tanker_law
 from sitl.fdm import Aircraft, TrimResult
 from sitl.held_law import HeldLaw
 from sitl.lqr import linearize_aircraft, lqr
+from sitl.packed import packed_buffer
 from sitl.state import FlightState
 from vision.geometry import FloatArray
 
@@ -131,10 +130,9 @@ class TankerAutopilot(HeldLaw):
         self._lim = np.array([self.u0, self.lo, self.hi])
         self._K = np.ascontiguousarray(self.K)
         self._s = np.zeros(tanker_law.state_size(m))
-        self._s[4 : 4 + m] = self.u0  # the last commands: trim
-        self._x = np.zeros(tanker_law.N_IN)
-        #: ``_load(*x)``: the input buffer, packed in place (see sitl.lqr.GainProduct)
-        self._load = partial(struct.Struct(f"={tanker_law.N_IN}d").pack_into, self._x.data, 0)
+        self._commands = slice(tanker_law.S_COMMANDS, tanker_law.S_COMMANDS + m)
+        self._s[self._commands] = self.u0  # the last commands: trim
+        self._x, self._load = packed_buffer(tanker_law.N_IN)  # the input buffer, load(*floats)
         self._init_held(tuple(control_names), cfg.update_every)
 
     def _evaluate(self, t: float, flight: FlightState) -> list[float]:
@@ -144,25 +142,23 @@ class TankerAutopilot(HeldLaw):
         self._t_prev = t
         self._load(*flight, dt)
         tanker_law.tanker_update(self._x, self._c, self._s, self._lim, self._K)
-        values: list[float] = self._s[4 : 4 + len(self.control_names)].tolist()
+        values: list[float] = self._s[self._commands].tolist()
         return values
 
     @property
     def saturated(self) -> bool:
         """Whether a range or rate limit changed a command at the last update."""
-        return bool(self._s[3])
+        return bool(self._s[tanker_law.S_SATURATED])
 
     @property
     def operand(self) -> FloatArray:
         """The last update's ``[x - x0; integrals]`` (13,), ``u = u0 - K operand`` unlimited."""
-        m = len(self.control_names)
-        return self._s[4 + m :].copy()
+        return self._s[self._commands.stop :].copy()
 
     @property
     def last_commands(self) -> FloatArray:
         """The last update's commands (after the limits), in :attr:`control_names` order."""
-        m = len(self.control_names)
-        return self._s[4 : 4 + m].copy()
+        return self._s[self._commands].copy()
 
 
 def tanker_autopilot_for(

@@ -82,11 +82,9 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from functools import partial
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -101,6 +99,7 @@ from sitl.lqr import (
     linearize_gust,
     lqr,
 )
+from sitl.packed import packed_buffer
 from sitl.setpoints import (
     RefusalReason,
     Setpoint,
@@ -735,13 +734,11 @@ class UavGuidedAutopilot(HeldLaw):
         lim = [self._w0, model.u_rate, model.u_min, model.u_max, np.maximum(lag, 1e-9)]
         self._lim = np.array(lim, dtype=np.float64)
         self._s = np.zeros(guided_law.state_size(m))  # gust, integral, saturated, u_c, u_a
-        self._s[7:] = np.concatenate([model.u0, model.u0])  # commands and actuators at trim
+        self._s[guided_law.S_COMMANDS :] = np.concatenate([model.u0, model.u0])  # at trim
         self._mix = np.hstack([self._mix_a, self._mix_b, base[:, None]])
         self._n_controls = len(names)
         self._out = np.zeros(len(names) + m)  # commands, then saturation flags
-        self._x = np.zeros(guided_law.N_IN)
-        #: ``_load(*x)``: the input buffer, packed in place (see GainProduct)
-        self._load = partial(struct.Struct(f"={guided_law.N_IN}d").pack_into, self._x.data, 0)
+        self._x, self._load = packed_buffer(guided_law.N_IN)  # the input buffer, load(*floats)
 
     @property
     def saturated(self) -> np.ndarray:
@@ -752,7 +749,7 @@ class UavGuidedAutopilot(HeldLaw):
     def last_input(self) -> FloatArray:
         """The virtual inputs (deflections about trim) of the last update, shape (m,)."""
         m = self._lim.shape[1]
-        return self._s[7 : 7 + m].copy()
+        return self._s[guided_law.S_COMMANDS : guided_law.S_COMMANDS + m].copy()
 
     @property
     def refused(self) -> int:

@@ -43,16 +43,17 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-__all__ = ["N_CONFIG", "N_IN", "guided_update", "state_size"]
+__all__ = ["N_CONFIG", "N_IN", "S_COMMANDS", "guided_update", "state_size"]
 
 N_IN = 29  #: length of the input buffer ``x``
 N_CONFIG = 27  #: length of the configuration buffer ``c``
-_S_GUST, _S_INT, _S_SAT, _S_U = 0, 3, 6, 7  # offsets into the state buffer
+_S_GUST, _S_INT, _S_SAT = 0, 3, 6  # offsets into the state buffer
+S_COMMANDS = 7  #: offset of ``delta_c`` (then ``delta_a``) in the state buffer
 
 
 def state_size(m: int) -> int:
     """Length of the state buffer ``s`` for ``m`` virtual inputs."""
-    return _S_U + 2 * m
+    return S_COMMANDS + 2 * m
 
 
 @njit(cache=True)
@@ -102,8 +103,8 @@ def guided_update(x: Any, c: Any, s: Any, lim: Any, K_y: Any, mix: Any, out: Any
         for i in range(3):
             ei = e[i] * dt if abs(e[i]) < band else 0.0
             s[_S_INT + i] = _clip(s[_S_INT + i] + ei, i_max)
-    u_c = s[_S_U : _S_U + m]
-    u_a = s[_S_U + m : _S_U + 2 * m]
+    u_c = s[S_COMMANDS : S_COMMANDS + m]
+    u_a = s[S_COMMANDS + m : S_COMMANDS + 2 * m]
     if dt > 0.0:  # actuator outputs behind the commands held since the last update
         for j in range(m):
             u_a[j] += (u_c[j] - u_a[j]) * (1.0 - math.exp(-dt / lim[4, j]))

@@ -31,10 +31,8 @@ behind :class:`sitl.fdm.Aircraft`.
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -47,7 +45,6 @@ if TYPE_CHECKING:
     from sitl.fdm import Aircraft, TrimResult
 
 __all__ = [
-    "GainProduct",
     "LqrError",
     "LqrSolution",
     "augment_integral",
@@ -58,36 +55,6 @@ __all__ = [
     "linearize_gust",
     "lqr",
 ]
-
-
-class GainProduct:
-    """``K x`` for a fixed gain ``K``, with ``x`` given as Python floats: the autopilot laws'
-    one matrix product in the 120 Hz loop.
-
-    ``load(*x)`` packs the operand straight into a preallocated array (:mod:`struct`: under
-    half the cost of filling an array from a list) and :meth:`product` multiplies into a
-    preallocated result with ``ndarray.dot`` (``np.dot`` without its Python-level dispatch
-    wrapper), returned as a list of Python floats.
-    """
-
-    def __init__(self, K: FloatArray) -> None:
-        self.K = K
-        self._x = np.zeros(K.shape[1])
-        self._out = np.zeros(K.shape[0])
-        #: ``load(*x)``: the operand, ``K.shape[1]`` floats
-        self.load: Callable[..., None] = partial(
-            struct.Struct(f"={self._x.size}d").pack_into, self._x.data, 0
-        )
-
-    @property
-    def x(self) -> FloatArray:
-        """The operand last loaded (the buffer itself: read it before the next load)."""
-        return self._x
-
-    def product(self) -> list[float]:
-        """``K x`` for the last :attr:`load`."""
-        out: list[float] = self.K.dot(self._x, out=self._out).tolist()
-        return out
 
 
 class LqrError(ValueError):

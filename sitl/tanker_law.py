@@ -33,16 +33,17 @@ from numba import njit
 
 from sitl.guided_law import _clip
 
-__all__ = ["N_IN", "N_OPERAND", "tanker_update", "state_size"]
+__all__ = ["N_IN", "N_OPERAND", "S_COMMANDS", "S_SATURATED", "state_size", "tanker_update"]
 
 N_IN = 19  #: length of the input buffer ``x``
 N_OPERAND = 13  #: the law's operand: 10 held states and 3 integrals
-_S_SAT, _S_U = 3, 4  # offsets into the state buffer
+S_SATURATED = 3  #: offset of the saturation flag in the state buffer
+S_COMMANDS = 4  #: offset of the last commands (then the operand) in the state buffer
 
 
 def state_size(n: int) -> int:
     """Length of the state buffer ``s`` for ``n`` controls."""
-    return _S_U + n + N_OPERAND
+    return S_COMMANDS + n + N_OPERAND
 
 
 @njit(cache=True)
@@ -62,7 +63,7 @@ def tanker_update(x: Any, c: Any, s: Any, lim: Any, K: Any) -> None:
     dx[8] = x[8] - c[8]
     dx[9] = x[11] - c[9]  # z
     dt = x[18]
-    if dt > 0.0 and s[_S_SAT] == 0.0:  # conditional integration
+    if dt > 0.0 and s[S_SATURATED] == 0.0:  # conditional integration
         s[0] += dx[0] * dt
         s[1] += dx[6] * dt
         s[2] += dx[9] * dt
@@ -75,9 +76,9 @@ def tanker_update(x: Any, c: Any, s: Any, lim: Any, K: Any) -> None:
             acc += K[j, i] * dx[i]
         u = lim[0, j] - acc
         v = lim[2, j] if u > lim[2, j] else (lim[1, j] if u < lim[1, j] else u)  # range
-        prev = s[_S_U + j]
+        prev = s[S_COMMANDS + j]
         v = prev + step if v > prev + step else (prev - step if v < prev - step else v)  # rate
         sat = 1.0 if v != u else sat
-        s[_S_U + j] = v
-    s[_S_SAT] = sat
-    s[_S_U + n : _S_U + n + N_OPERAND] = dx
+        s[S_COMMANDS + j] = v
+    s[S_SATURATED] = sat
+    s[S_COMMANDS + n : S_COMMANDS + n + N_OPERAND] = dx

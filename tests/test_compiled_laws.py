@@ -3,9 +3,13 @@ code interpreted."""
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
+import pytest
 
 from sitl import guided_law, tanker_law
+from sitl.packed import packed_buffer
 
 
 def _buffers(rng: np.random.Generator, m: int = 4, n: int = 6) -> tuple[np.ndarray, ...]:
@@ -62,11 +66,23 @@ def test_compiled_tanker_update_equals_the_interpreted_code() -> None:
         s = np.zeros(tanker_law.state_size(n))
         s[:3] = rng.normal(0.0, 0.1, 3)
         lim = np.array([rng.uniform(-0.9, 0.9, n), np.full(n, -1.0), np.full(n, 1.0)])
-        s[4 : 4 + n] = lim[0] + rng.normal(0.0, 0.02, n)  # the last commands near trim
+        c0 = tanker_law.S_COMMANDS
+        s[c0 : c0 + n] = lim[0] + rng.normal(0.0, 0.02, n)  # the last commands near trim
         K = rng.normal(0.0, 0.3, (n, tanker_law.N_OPERAND))
         s2 = s.copy()
         tanker_law.tanker_update(x, c, s, lim, K)
         tanker_law.tanker_update.py_func(x, c, s2, lim, K)
         np.testing.assert_allclose(s, s2, rtol=1e-12, atol=1e-12, err_msg=f"trial {trial}")
-        flags.append(s[3])
+        flags.append(s[tanker_law.S_SATURATED])
     assert set(flags) == {0.0, 1.0}
+
+
+def test_packed_buffer_loads_floats_in_place() -> None:
+    buf, load = packed_buffer(3)
+    load(1.5, -2.0, 1e-300)
+    assert buf.tolist() == [1.5, -2.0, 1e-300]
+    load(0.25, 0.5, 0.75)
+    assert buf.tolist() == [0.25, 0.5, 0.75]  # each load writes the one buffer
+    with pytest.raises(struct.error):
+        load(1.0, 2.0)  # too few values: refused, the buffer unchanged
+    assert buf.tolist() == [0.25, 0.5, 0.75]

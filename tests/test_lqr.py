@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import struct
-
 import numpy as np
 import pytest
 
-from sitl.lqr import GainProduct, LqrError, augment_integral, discretize, dlqr, linearize, lqr
+from sitl.lqr import LqrError, augment_integral, discretize, dlqr, linearize, lqr
 from vision.reference_path import ReferencePathError, docking_path, docking_path_extrema
 
 
@@ -148,18 +146,3 @@ def test_docking_path_bad_input() -> None:
         docking_path(0.0, [1.0, 0.0, 0.0], 0.0)
     with pytest.raises(ReferencePathError, match="BR0"):
         docking_path(0.0, [1.0, np.nan, 0.0], 30.0)
-
-
-def test_gain_product_is_the_matrix_product_and_reuses_its_buffers() -> None:
-    rng = np.random.default_rng(3)
-    K = rng.normal(size=(4, 7))
-    gp = GainProduct(K)
-    for _ in range(3):
-        x = rng.normal(size=7)
-        gp.load(*x.tolist())
-        got = gp.product()
-        assert isinstance(got, list) and all(type(v) is float for v in got)
-        assert got == K.dot(x).tolist()  # the same operation, bit for bit
-        np.testing.assert_array_equal(gp.x, x)
-    with pytest.raises(struct.error):
-        gp.load(1.0, 2.0)  # too few entries: refused
