@@ -1,11 +1,12 @@
 """One update of the UAV guided law (thesis eq 35-36), compiled: the arithmetic of
-:meth:`sitl.autopilot_uav.UavGuidedAutopilot.update_flight` after its target lookup.
+:class:`sitl.autopilot_uav.UavGuidedAutopilot`'s update after its target lookup.
 
 The law runs at 60 Hz in the 120 Hz world loop. In Python its ~200 float operations and
-the gain product cost about 23 us per update, a sixth of the loop's step; compiled by numba
-(``cache=True``: compiled once per machine, into ``__pycache__``) the call costs about a
-tenth of that. The function is plain Python over float64 arrays, so
-``guided_update.py_func`` runs the same code interpreted (the tests compare the two).
+the gain product cost about 23 us per update, a sixth of the loop's step. Compiled by numba
+(:func:`sitl.jit.compiled`: once per machine, cached in ``__pycache__``) the call costs
+1-3 us, the whole update (target lookup and packing included) about 10 us in the loop. The
+function is plain Python over float64 arrays, so ``guided_update.py_func`` runs the same
+code interpreted (the tests compare the two).
 
 Buffers (all float64):
 
@@ -41,7 +42,8 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
+
+from sitl.jit import compiled
 
 __all__ = ["N_CONFIG", "N_IN", "S_COMMANDS", "guided_update", "state_size"]
 
@@ -56,13 +58,13 @@ def state_size(m: int) -> int:
     return S_COMMANDS + 2 * m
 
 
-@njit(cache=True)
+@compiled
 def _clip(x: float, limit: float) -> float:
     """``x`` clipped to ``[-limit, limit]`` (``limit >= 0``)."""
     return limit if x > limit else (-limit if x < -limit else x)
 
 
-@njit(cache=True)
+@compiled
 def guided_update(x: Any, c: Any, s: Any, lim: Any, K_y: Any, mix: Any, out: Any) -> None:
     """One law update: reads ``x, c, lim, K_y, mix``, updates ``s``, writes ``out``."""
     m = lim.shape[1]

@@ -1,9 +1,9 @@
 """One update of the KC-135 straight-and-level LQR hold (thesis 2.2.1), compiled: the
-arithmetic of :meth:`sitl.autopilot_tanker.TankerAutopilot.update_flight`.
+arithmetic of :class:`sitl.autopilot_tanker.TankerAutopilot`'s update.
 
 As :mod:`sitl.guided_law` for the UAV: plain Python over float64 arrays, compiled by numba
-(``cache=True``); ``tanker_update.py_func`` is the same code interpreted. In Python the
-update cost about 13 us at 30 Hz in the 120 Hz world loop.
+(:func:`sitl.jit.compiled`); ``tanker_update.py_func`` is the same code interpreted. The
+update (30 Hz in the 120 Hz world loop) cost about 13 us in Python, 8 us so.
 
 Buffers (all float64):
 
@@ -29,9 +29,9 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from sitl.guided_law import _clip
+from sitl.jit import compiled
 
 __all__ = ["N_IN", "N_OPERAND", "S_COMMANDS", "S_SATURATED", "state_size", "tanker_update"]
 
@@ -46,7 +46,7 @@ def state_size(n: int) -> int:
     return S_COMMANDS + n + N_OPERAND
 
 
-@njit(cache=True)
+@compiled
 def tanker_update(x: Any, c: Any, s: Any, lim: Any, K: Any) -> None:
     """One law update: reads ``x, c, lim, K``; the commands are ``s[4 : 4 + n]``."""
     n = lim.shape[1]

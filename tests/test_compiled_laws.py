@@ -3,12 +3,14 @@ code interpreted."""
 
 from __future__ import annotations
 
+import logging
 import struct
 
 import numpy as np
 import pytest
 
 from sitl import guided_law, tanker_law
+from sitl.jit import compiled
 from sitl.packed import packed_buffer
 
 
@@ -86,3 +88,16 @@ def test_packed_buffer_loads_floats_in_place() -> None:
     with pytest.raises(struct.error):
         load(1.0, 2.0)  # too few values: refused, the buffer unchanged
     assert buf.tolist() == [0.25, 0.5, 0.75]
+
+
+def test_compiled_falls_back_to_no_cache_where_numba_cannot_cache(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A function with no source file (no cache location: numba refuses cache=True) is
+    compiled uncached, with a warning, and runs."""
+    ns: dict[str, object] = {}
+    exec("def twice(x):\n    return 2.0 * x\n", ns)
+    with caplog.at_level(logging.WARNING, logger="sitl.jit"):
+        f = compiled(ns["twice"])  # type: ignore[arg-type]
+    assert f(1.5) == 3.0 and f.py_func(2.0) == 4.0
+    assert "cannot cache twice" in caplog.text
