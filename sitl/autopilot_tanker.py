@@ -121,14 +121,13 @@ class TankerAutopilot(HeldLaw):
         Q = np.diag(np.concatenate([cfg.q_state, cfg.q_integral]))
         R = np.diag(np.full(len(control_names), cfg.r_input) / (self.hi - self.lo) ** 2)
         sol = lqr(A_aug, B_aug, Q, R)
-        self.K = sol.K
+        self.K = np.ascontiguousarray(sol.K)
         self.poles = sol.poles
         self._t_prev: float | None = None
         # The buffers of the compiled update (sitl.tanker_law, which documents them)
         m = len(control_names)
         self._c = np.append(self.x0, cfg.rate_per_s)
         self._lim = np.array([self.u0, self.lo, self.hi])
-        self._K = np.ascontiguousarray(self.K)
         self._s = np.zeros(tanker_law.state_size(m))
         self._commands = slice(tanker_law.S_COMMANDS, tanker_law.S_COMMANDS + m)
         self._s[self._commands] = self.u0  # the last commands: trim
@@ -141,7 +140,7 @@ class TankerAutopilot(HeldLaw):
         dt = dt if dt > 0.0 else 0.0  # max(0, dt) by a comparison (cheaper than max)
         self._t_prev = t
         self._load(*flight, dt)
-        tanker_law.tanker_update(self._x, self._c, self._s, self._lim, self._K)
+        tanker_law.tanker_update(self._x, self._c, self._s, self._lim, self.K)
         values: list[float] = self._s[self._commands].tolist()
         return values
 

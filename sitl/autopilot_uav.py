@@ -690,30 +690,24 @@ class UavGuidedAutopilot(HeldLaw):
         lag = design.mixer.lag_s if design.mixer.lag_s else (0.0,) * m
         model = design.model
         # PRF heading: the design trim heading, wrapped to (-pi, pi]
-        self._psi0 = math.remainder(float(model.x0[6]), 2.0 * math.pi)
-        if abs(self._psi0) < 1e-9:
-            self._psi0 = 0.0
-        self._R_p_e: FloatArray | None = (
-            None if self._psi0 == 0.0 else np.asarray(rotation_z(self._psi0).T)
-        )
-        self._v_trim_p = model.v_trim_p
+        psi0 = math.remainder(float(model.x0[6]), 2.0 * math.pi)
+        psi0 = 0.0 if abs(psi0) < 1e-9 else psi0
+        R_p_e = np.eye(3) if psi0 == 0.0 else np.asarray(rotation_z(psi0).T)
         names, base, L, P, N = design.mixer.matrices(model.trim_controls)
         self._init_held(tuple(names), config.update_every)
-        self._mix_a, self._mix_b = L - N, P + N
         # the feed-forward as one product with [v; a] (ERF), plus the trim-velocity offset
-        R_p_e = np.eye(3) if self._R_p_e is None else self._R_p_e
-        self._F_va = np.hstack([design.F_v @ R_p_e, design.F_a @ R_p_e, design.F_g])
+        F_va = np.hstack([design.F_v @ R_p_e, design.F_a @ R_p_e, design.F_g])
+        ff0 = -(design.F_v @ model.v_trim_p)
         self._t_prev_g: float | None = None  # the gust filter's last update
         self._use_gust = bool(np.any(design.F_g))
-        self._ff0 = (-(design.F_v @ self._v_trim_p)).tolist()
         # The law as one product (eq 35 with the feed-forward folded in): with
         # ff = F_va [v; a; w] + ff0, dx = x - x0 - ff[:9] and u_ref = u0 + ff[9:],
         # K z = K_y y + w0 on y = [x - x0, e_P, int e_P, delta_c, delta_a, v, a, w].
         K = design.K
         K_c, K_a = K[:, 15 : 15 + m], K[:, 15 + m :]
         K_ref = np.hstack([K[:, :9], K_c + K_a])  # acts on [dx_ff; u_ff]
-        self._K_y = np.ascontiguousarray(np.hstack([K[:, :15], K_c, K_a, -K_ref @ self._F_va]))
-        self._w0 = -(K_c + K_a) @ model.u0 - K_ref @ np.asarray(self._ff0)
+        self._K_y = np.ascontiguousarray(np.hstack([K[:, :15], K_c, K_a, -K_ref @ F_va]))
+        self._w0 = -(K_c + K_a) @ model.u0 - K_ref @ ff0
         # The buffers of the compiled update (sitl.guided_law, which documents them)
         cfg = config
         self._c = np.array(
@@ -726,7 +720,7 @@ class UavGuidedAutopilot(HeldLaw):
                 cfg.gust_max_mps,
                 cfg.max_integral_ms,
                 cfg.integral_band_m,
-                self._psi0,
+                psi0,
                 *model.x0[:9].tolist(),
                 *R_p_e.reshape(-1).tolist(),
             ]
@@ -735,7 +729,7 @@ class UavGuidedAutopilot(HeldLaw):
         self._lim = np.array(lim, dtype=np.float64)
         self._s = np.zeros(guided_law.state_size(m))  # gust, integral, saturated, u_c, u_a
         self._s[guided_law.S_COMMANDS :] = np.concatenate([model.u0, model.u0])  # at trim
-        self._mix = np.hstack([self._mix_a, self._mix_b, base[:, None]])
+        self._mix = np.hstack([L - N, P + N, base[:, None]])  # on [u; max(u, 0); 1]
         self._n_controls = len(names)
         self._out = np.zeros(len(names) + m)  # commands, then saturation flags
         self._x, self._load = packed_buffer(guided_law.N_IN)  # the input buffer, load(*floats)

@@ -419,11 +419,8 @@ class Aircraft:
         keys = tuple(names)
         for key in keys:
             if key not in self._cmd_set:
-                raise UnknownControlError(
-                    f"{self.name} has no control {key!r}; known: {list(self._specs)}"
-                )
+                raise self._unknown(key)
         setters = [self._cmd_set[key] for key in keys]
-        single = [fns[0] for fns in setters] if all(len(f) == 1 for f in setters) else None
         commands, n = self._commands, len(keys)
 
         def write(values: Sequence[float]) -> None:
@@ -436,16 +433,16 @@ class Aircraft:
                     raise InvalidControlError(f"{n} values for {keys}, got {len(values)}")
                 self.set_controls(dict(zip(keys, values, strict=True)))
                 return
-            if single is not None:
-                for set_value, v in zip(single, vals, strict=True):
+            for fns, v in zip(setters, vals, strict=True):
+                for set_value in fns:
                     set_value(v)
-            else:
-                for fns, v in zip(setters, vals, strict=True):
-                    for set_value in fns:
-                        set_value(v)
             commands.update(zip(keys, vals, strict=True))
 
         return write
+
+    def _unknown(self, key: str) -> UnknownControlError:
+        known = list(self._specs)
+        return UnknownControlError(f"{self.name} has no control {key!r}; known: {known}")
 
     def _checked_values(self, controls: Mapping[str, float]) -> list[float]:
         """The values of ``controls`` as floats, in order, or the error for the first bad entry.
@@ -467,9 +464,7 @@ class Aircraft:
         checked: list[float] = []
         for key, value in controls.items():
             if key not in self._cmd_set:
-                raise UnknownControlError(
-                    f"{self.name} has no control {key!r}; known: {list(self._specs)}"
-                )
+                raise self._unknown(key)
             try:
                 v = float(value)
             except (TypeError, ValueError):

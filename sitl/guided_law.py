@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from sitl.jit import compiled
+from sitl.jit import clip_abs, compiled
 
 __all__ = ["N_CONFIG", "N_IN", "S_COMMANDS", "guided_update", "state_size"]
 
@@ -59,12 +59,6 @@ def state_size(m: int) -> int:
 
 
 @compiled
-def _clip(x: float, limit: float) -> float:
-    """``x`` clipped to ``[-limit, limit]`` (``limit >= 0``)."""
-    return limit if x > limit else (-limit if x < -limit else x)
-
-
-@compiled
 def guided_update(x: Any, c: Any, s: Any, lim: Any, K_y: Any, mix: Any, out: Any) -> None:
     """One law update: reads ``x, c, lim, K_y, mix``, updates ``s``, writes ``out``."""
     m = lim.shape[1]
@@ -74,7 +68,7 @@ def guided_update(x: Any, c: Any, s: Any, lim: Any, K_y: Any, mix: Any, out: Any
     if c[0] != 0.0:  # V, alpha, beta from the earth-relative velocity (INS)
         V = math.sqrt(u_b * u_b + v_b * v_b + w_b * w_b)
         alpha = math.atan2(w_b, u_b)
-        beta = math.asin(_clip(v_b / (V if V > 1e-9 else 1e-9), 1.0))
+        beta = math.asin(clip_abs(v_b / (V if V > 1e-9 else 1e-9), 1.0))
     else:
         V, alpha, beta = V_air, alpha_air, beta_air
     dt = x[18]
@@ -87,24 +81,24 @@ def guided_update(x: Any, c: Any, s: Any, lim: Any, K_y: Any, mix: Any, out: Any
         tv[i] = x[22 + i]
         ta[i] = x[25 + i]
         if dv_max > 0.0:  # velocity leash: within dv_max of the UAV's velocity
-            tv[i] = x[12 + i] + _clip(tv[i] - x[12 + i], dv_max)
+            tv[i] = x[12 + i] + clip_abs(tv[i] - x[12 + i], dv_max)
         if a_max > 0.0:
-            ta[i] = _clip(ta[i], a_max)
+            ta[i] = clip_abs(ta[i], a_max)
         d[i] = x[9 + i] - x[19 + i]
     for i in range(3):  # e_P in the PRF, clipped per axis
-        e[i] = _clip(c[18 + 3 * i] * d[0] + c[19 + 3 * i] * d[1] + c[20 + 3 * i] * d[2], c[3])
+        e[i] = clip_abs(c[18 + 3 * i] * d[0] + c[19 + 3 * i] * d[1] + c[20 + 3 * i] * d[2], c[3])
     if c[4] != 0.0:  # gust: inertial minus air-relative velocity, body axes, low-passed
         ca, sa = math.cos(alpha_air), math.sin(alpha_air)
         cb, sb = math.cos(beta_air), math.sin(beta_air)
         k_f, g_max = x[28], c[5]
-        s[0] = _clip(s[0] + (u_b - V_air * ca * cb - s[0]) * k_f, g_max)
-        s[1] = _clip(s[1] + (v_b - V_air * sb - s[1]) * k_f, g_max)
-        s[2] = _clip(s[2] + (w_b - V_air * sa * cb - s[2]) * k_f, g_max)
+        s[0] = clip_abs(s[0] + (u_b - V_air * ca * cb - s[0]) * k_f, g_max)
+        s[1] = clip_abs(s[1] + (v_b - V_air * sb - s[1]) * k_f, g_max)
+        s[2] = clip_abs(s[2] + (w_b - V_air * sa * cb - s[2]) * k_f, g_max)
     if dt > 0.0 and s[_S_SAT] == 0.0:  # conditional integration, integral separation
         i_max, band = c[6], c[7]
         for i in range(3):
             ei = e[i] * dt if abs(e[i]) < band else 0.0
-            s[_S_INT + i] = _clip(s[_S_INT + i] + ei, i_max)
+            s[_S_INT + i] = clip_abs(s[_S_INT + i] + ei, i_max)
     u_c = s[S_COMMANDS : S_COMMANDS + m]
     u_a = s[S_COMMANDS + m : S_COMMANDS + 2 * m]
     if dt > 0.0:  # actuator outputs behind the commands held since the last update

@@ -1,4 +1,5 @@
-"""numba compilation for the simulator's law updates, cached where it can be.
+"""numba compilation for the simulator's law updates, cached where it can be, and the one
+compiled helper the law kernels share (:func:`clip_abs`).
 
 ``njit(cache=True)`` keeps the machine code in ``__pycache__`` beside the source, or in the
 user's cache directory (``NUMBA_CACHE_DIR`` overrides both); where neither is writable
@@ -15,7 +16,7 @@ from typing import Any
 
 from numba import njit
 
-__all__ = ["compiled"]
+__all__ = ["clip_abs", "compiled"]
 
 log = logging.getLogger(__name__)
 
@@ -28,3 +29,9 @@ def compiled(fn: Callable[..., Any]) -> Any:
     except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available"
         log.warning("numba cannot cache %s (%s); compiling it at every start", fn.__name__, exc)
         return njit(fn)
+
+
+@compiled
+def clip_abs(x: float, limit: float) -> float:
+    """``x`` clipped to ``[-limit, limit]`` (``limit >= 0``)."""
+    return limit if x > limit else (-limit if x < -limit else x)

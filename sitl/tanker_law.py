@@ -30,8 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sitl.guided_law import _clip
-from sitl.jit import compiled
+from sitl.jit import clip_abs, compiled
 
 __all__ = ["N_IN", "N_OPERAND", "S_COMMANDS", "S_SATURATED", "state_size", "tanker_update"]
 
@@ -55,7 +54,7 @@ def tanker_update(x: Any, c: Any, s: Any, lim: Any, K: Any) -> None:
     dx = np.empty(N_OPERAND)  # the held states minus trim, V, alpha, beta inertial
     dx[0] = V - c[0]
     dx[1] = math.atan2(w_b, u_b) - c[1]
-    dx[2] = math.asin(_clip(v_b / V, 1.0)) - c[2]
+    dx[2] = math.asin(clip_abs(v_b / V, 1.0)) - c[2]
     for i in range(3, 6):  # p, q, r
         dx[i] = x[i] - c[i]
     dx[6] = (x[6] - c[6] + math.pi) % (2.0 * math.pi) - math.pi
