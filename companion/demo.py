@@ -426,6 +426,8 @@ def analyse(out: Path, hold_target_s: float = 30.0, window_m: float = 0.5) -> di
             f.append(ef)
             b.append(eb)
     lat = [r["latency_ms"] for r in rows if r["latency_ms"] is not None]
+    p50 = float(np.percentile(lat, 50)) if lat else None
+    stages = _stage_medians(rows, _LATENCY_STAGES)
     viol = [r["violations"] for r in rows if r["violations"] is not None]
     return {
         "docked": docked,
@@ -445,12 +447,14 @@ def analyse(out: Path, hold_target_s: float = 30.0, window_m: float = 0.5) -> di
         "ekf_over_baseline": _ratio(fused_err, base_err),
         "ekf_over_baseline_by_phase": {k: _ratio(f, b) for k, (f, b) in per_phase.items()},
         "latency_ms": {
-            "p50": float(np.percentile(lat, 50)) if lat else None,
+            "p50": p50,
             "p99": float(np.percentile(lat, 99)) if lat else None,
         },
         # medians, ms since the frame was received: decoded, dequeued, hook start,
         # setpoint written; and the chain's own stages
-        "latency_stages_ms": _stage_medians(rows, _LATENCY_STAGES),
+        "latency_stages_ms": stages,
+        # p50 in units of the same-process JPEG decode: the machine's speed drifts 2x
+        "latency_over_decode": p50 / stages["decode"] if p50 and stages.get("decode") else None,
         "phases": [p for i, p in enumerate(phases) if i == 0 or phases[i - 1] != p],
         "frames": len(rows),
     }

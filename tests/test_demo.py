@@ -34,6 +34,8 @@ def test_short_docking_through_two_processes(tmp_path: Path) -> None:
     # the exit status follows the true window hold, scored from the truth log
     assert (r.returncode == 0) == (summary["hold_s"] >= 3.0), (r.returncode, summary)
     assert summary["latency_ms"]["p50"] is not None and summary["frames"] > 100
+    decode = summary["latency_stages_ms"]["decode"]
+    assert summary["latency_over_decode"] == summary["latency_ms"]["p50"] / decode
     for name in ("run.tlog", "truth.jsonl", "frames.jsonl", "companion.toml", "scenario.toml"):
         assert (out / name).stat().st_size > 0, name
     for name in summary["plots"]:
