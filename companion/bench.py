@@ -193,7 +193,7 @@ def run_latency(args: argparse.Namespace) -> int:
             )
     if not (args.frames >= 1 and args.wait > 0):
         raise BenchError(f"--frames {args.frames} and --wait {args.wait} must be > 0")
-    out: Path = args.out
+    out: Path = args.out.resolve()  # the companion runs in the repository root
     out.mkdir(parents=True, exist_ok=True)
     frame_log = out / "frames.jsonl"
     frame_log.unlink(missing_ok=True)
