@@ -37,6 +37,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -45,7 +46,7 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.demo import ROOT, JsonlTail, stop_process
+from companion.demo import ROOT, JsonlTail, stage_medians, stop_process
 from companion.link import COMPANION_COMPONENT
 
 __all__ = ["BenchError", "ReplayCounts", "latency_figures", "main", "replay"]
@@ -109,15 +110,15 @@ class _Replies:
                 self.digest.update(m.get_payload())
                 self.newest_stamp_ms = max(self.newest_stamp_ms, int(m.time_boot_ms))
 
-    def wait(self, until: float, stamp_ms: int | None = None) -> bool:
-        """Poll until ``until`` (monotonic s) or, with ``stamp_ms``, a setpoint that late."""
-        while time.monotonic() < until:
-            if stamp_ms is not None and self.newest_stamp_ms >= stamp_ms:
-                return True
-            if stamp_ms is None and self.peer is not None:
-                return True
+    def wait(self, until: float, done: Callable[[], bool]) -> bool:
+        """Poll until ``done()`` or ``until`` (monotonic s); returns ``done()``."""
+        while not done() and time.monotonic() < until:
             self.poll(until - time.monotonic())
-        return stamp_ms is not None and self.newest_stamp_ms >= stamp_ms
+        return done()
+
+    def answered(self, stamp_ms: int) -> Callable[[], bool]:
+        """Whether a setpoint stamped ``stamp_ms`` or later has come back."""
+        return lambda: self.newest_stamp_ms >= stamp_ms
 
 
 def replay(
@@ -126,7 +127,7 @@ def replay(
     """Send the recorded non-companion packets of ``tlog`` from ``sock`` to the first
     address that writes to it, one frame at a time (see the module docstring)."""
     replies = _Replies(sock)
-    if not replies.wait(time.monotonic() + connect_s):
+    if not replies.wait(time.monotonic() + connect_s, lambda: replies.peer is not None):
         raise BenchError(f"no packet from the companion within {connect_s:g} s")
     assert replies.peer is not None
     counts = ReplayCounts()
@@ -148,12 +149,14 @@ def replay(
             packets = int(m.packets)
         elif kind == "ENCAPSULATED_DATA" and int(m.seqnr) == packets - 1:
             counts.frames += 1
-            if stamp_ms is None or not replies.wait(time.monotonic() + wait_s, stamp_ms):
+            until = time.monotonic() + wait_s
+            if stamp_ms is None or not replies.wait(until, replies.answered(stamp_ms)):
                 counts.timeouts += 1
             stamp_ms = None
         elif counts.packets % 64 == 0:
             replies.poll(0.0)  # keep the socket drained (heartbeats, requests)
-    replies.wait(time.monotonic() + 0.2, replies.newest_stamp_ms + 1)  # the last answers
+    last = replies.answered(replies.newest_stamp_ms + 1)
+    replies.wait(time.monotonic() + 0.2, last)  # the answers still on their way
     counts.setpoints = replies.setpoints
     counts.setpoints_sha256 = replies.digest.hexdigest()
     return counts
@@ -163,11 +166,7 @@ def latency_figures(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Latency p50/p99, stage medians and the ratio to the decode from frame-log records."""
     sent = [r for r in rows if "rx_sent" in (r.get("timings_ms") or {})]
     lat = np.array([r["timings_ms"]["rx_sent"] for r in sent], dtype=np.float64)
-    stages = {}
-    for k in STAGES:
-        v = [float(r["timings_ms"][k]) for r in sent if k in r["timings_ms"]]
-        if v:
-            stages[k] = float(np.median(v))
+    stages = stage_medians(sent, STAGES)
     p50 = float(np.percentile(lat, 50)) if len(lat) else None
     decode = stages.get("decode")
     return {

@@ -49,6 +49,7 @@ __all__ = [
     "add_demo_arguments",
     "analyse",
     "run_demo",
+    "stage_medians",
     "stop_process",
     "write_inputs",
 ]
@@ -312,7 +313,8 @@ _LATENCY_STAGES = (
 )  # fmt: skip
 
 
-def _stage_medians(rows: list[dict[str, Any]], names: tuple[str, ...]) -> dict[str, float]:
+def stage_medians(rows: list[dict[str, Any]], names: tuple[str, ...]) -> dict[str, float]:
+    """Median of each ``timings_ms`` stage in ``names`` over the frame records having it."""
     out = {}
     for k in names:
         v = [float(r["timings_ms"][k]) for r in rows if k in r["timings_ms"]]
@@ -427,7 +429,7 @@ def analyse(out: Path, hold_target_s: float = 30.0, window_m: float = 0.5) -> di
             b.append(eb)
     lat = [r["latency_ms"] for r in rows if r["latency_ms"] is not None]
     p50 = float(np.percentile(lat, 50)) if lat else None
-    stages = _stage_medians(rows, _LATENCY_STAGES)
+    stages = stage_medians(rows, _LATENCY_STAGES)
     viol = [r["violations"] for r in rows if r["violations"] is not None]
     return {
         "docked": docked,
