@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from companion.config import CompanionConfig
 from companion.telemetry import RateLimitedLog
 from vision.camera import PinholeCamera
-from vision.corners import CornerMethod, detect_corners
+from vision.corners import CornerMethod, detect_corners, load_kernels
 from vision.feature_model import FeatureModel, project_features
 from vision.geometry import FloatArray
 from vision.matching import MatchResult, mutual_nearest_point
@@ -305,6 +305,7 @@ class RefuelChain:
         self._generation = 0  # frames processed (a plan is for the next one only)
         # this frame's estimates by their correspondences (MatchResult.index bytes)
         self._outcomes: dict[bytes, tuple[MatchResult, PoseResult] | str] = {}
+        load_kernels()  # not in the first frame: it would answer it 0.3-4 s late
 
     @classmethod
     def from_config(

@@ -3,7 +3,7 @@
 
 The law runs at 60 Hz in the 120 Hz world loop. In Python its ~200 float operations and
 the gain product cost about 23 us per update, a sixth of the loop's step. Compiled by numba
-(:func:`sitl.jit.compiled`: once per machine, cached in ``__pycache__``) the call costs
+(:func:`vision.jit.compiled`: once per machine, cached in ``__pycache__``) the call costs
 1-3 us, the whole update (target lookup and packing included) about 10 us in the loop. The
 function is plain Python over float64 arrays, so ``guided_update.py_func`` runs the same
 code interpreted (the tests compare the two).
@@ -43,7 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from sitl.jit import clip_abs, compiled
+from sitl.jit import clip_abs
+from vision.jit import compiled
 
 __all__ = ["N_CONFIG", "N_IN", "S_COMMANDS", "guided_update", "state_size"]
 

@@ -2,7 +2,7 @@
 arithmetic of :class:`sitl.autopilot_tanker.TankerAutopilot`'s update.
 
 As :mod:`sitl.guided_law` for the UAV: plain Python over float64 arrays, compiled by numba
-(:func:`sitl.jit.compiled`); ``tanker_update.py_func`` is the same code interpreted. The
+(:func:`vision.jit.compiled`); ``tanker_update.py_func`` is the same code interpreted. The
 update (30 Hz in the 120 Hz world loop) cost about 13 us in Python, 8 us so.
 
 Buffers (all float64):
@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from sitl.jit import clip_abs, compiled
+from sitl.jit import clip_abs
+from vision.jit import compiled
 
 __all__ = ["N_IN", "N_OPERAND", "S_COMMANDS", "S_SATURATED", "state_size", "tanker_update"]
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from sitl import guided_law, tanker_law
-from sitl.jit import compiled
 from sitl.packed import packed_buffer
+from vision.jit import compiled
 
 
 def _buffers(rng: np.random.Generator, m: int = 4, n: int = 6) -> tuple[np.ndarray, ...]:
@@ -97,7 +97,7 @@ def test_compiled_falls_back_to_no_cache_where_numba_cannot_cache(
     compiled uncached, with a warning, and runs."""
     ns: dict[str, object] = {}
     exec("def twice(x):\n    return 2.0 * x\n", ns)
-    with caplog.at_level(logging.WARNING, logger="sitl.jit"):
+    with caplog.at_level(logging.WARNING, logger="vision.jit"):
         f = compiled(ns["twice"])  # type: ignore[arg-type]
     assert f(1.5) == 3.0 and f.py_func(2.0) == 4.0
     assert "cannot cache twice" in caplog.text

@@ -213,21 +213,28 @@ def test_noble_is_det_over_trace() -> None:
     np.testing.assert_allclose(noble[strong], (h0 / (tr + 1.0))[strong], rtol=2e-3)
 
 
-def test_row_blocks_and_threads_equal_whole_frame(one_opencv_thread: None) -> None:
-    img = cv2.resize(textured_scene(5), (640, 480))
-    whole = [_cornerness(img, m, 1.0, 2.0, 0.04, 1e-6) for m in METHODS]  # one block
-    single = harris_response(img), noble_response(img)
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])  # compiled kernel, filters
+def test_row_blocks_and_threads_equal_whole_frame(one_opencv_thread: None, dtype: type) -> None:
+    img = cv2.resize(textured_scene(5), (640, 480)).astype(dtype)
+    whole = harris_response(img), noble_response(img)  # one thread: one block
+    if dtype == np.float32:  # the filters' path: the single-block kernel itself
+        for w, m in zip(whole, METHODS, strict=True):
+            np.testing.assert_array_equal(w, _cornerness(img, m, 1.0, 2.0, 0.04, 1e-6))
     cv2.setNumThreads(2)
     parallel = harris_response(img), noble_response(img)
-    for w, s, p in zip(whole, single, parallel, strict=True):
-        np.testing.assert_array_equal(s, w)
+    for w, p in zip(whole, parallel, strict=True):
         np.testing.assert_array_equal(p, w)
-    # the local maxima computed block by block (each block's response grown by the window)
-    for size in (3, 13, 41):
-        c, maxima = _blockwise(img, "harris", 1.0, 2.0, 0.04, 0.0, None, size)
+    # the local maxima computed block by block (each block's response grown by the
+    # window), with and without a level folded in
+    for size, level in ((3, -np.inf), (13, -np.inf), (41, -np.inf), (13, 10.0)):
+        c, maxima = _blockwise(img, "harris", 1.0, 2.0, 0.04, 0.0, None, size, level)
         assert maxima is not None
         np.testing.assert_array_equal(c, whole[0])
-        np.testing.assert_array_equal(maxima, _local_maxima(whole[0], size))
+        expected = _local_maxima(whole[0], size)
+        if level > -np.inf:
+            expected &= (whole[0] >= level).view(np.uint8) * 255
+            assert 0 < np.count_nonzero(expected) < np.count_nonzero(_local_maxima(c, size))
+        np.testing.assert_array_equal(maxima, expected)
     parallel_corners = detect_corners(img, min_distance=6)
     cv2.setNumThreads(1)
     single_corners = detect_corners(img, min_distance=6)

@@ -501,6 +501,9 @@ def test_systemd_unit_matches_the_example_config() -> None:
     cfg_path = exec_start[exec_start.index("--config") + 1]
     frame_log = exec_start[exec_start.index("--frame-log") + 1]
     assert any(frame_log.startswith(p) for p in unit["ReadWritePaths"])
+    # numba's kernel cache in the service's own cache directory (the install is read-only)
+    assert one["CacheDirectory"] == "companion"
+    assert "NUMBA_CACHE_DIR=/var/cache/companion" in unit["Environment"]
     allowed = {v.split()[0]: v.split()[1] for v in unit["DeviceAllow"]}
     example = load_config(ROOT / "systemd" / "companion.toml")
     serial = parse_link_url(example.link.url)

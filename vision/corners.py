@@ -28,6 +28,7 @@ coordinates are ``(col, row)`` with the centre of the top-left pixel at ``(0, 0)
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
@@ -37,6 +38,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vision import cornerness_jit
+
 __all__ = [
     "CornerInputError",
     "CornerMethod",
@@ -45,6 +48,7 @@ __all__ = [
     "corner_area",
     "corner_hue",
     "detect_corners",
+    "load_kernels",
     "harris_response",
     "noble_response",
 ]
@@ -248,6 +252,49 @@ def _cornerness(
     return c
 
 
+def _rows_of_cornerness(
+    gray: np.ndarray, method: str, sigma_d: float, sigma_i: float, k: float, eps: float
+) -> Callable[[int, int], F32Array]:
+    """``rows(a, b)``: rows ``a..b-1`` of the whole image's cornerness (eq 7 or eq 8).
+
+    A uint8 image at the default scales goes through the compiled single-pass kernel
+    (:mod:`vision.cornerness_jit`, to float32 rounding the same as the filters, 2-3x
+    faster); any other through OpenCV's filters (:func:`_cornerness`) on the rows grown by
+    the halo, so that they are exactly the whole-frame computation's."""
+    g_d, dg_d = _gaussian_kernels(sigma_d)
+    g_i, _ = _gaussian_kernels(sigma_i)
+    if cornerness_jit.supported(gray, len(g_d), len(g_i)):
+        factors = _harris_factors(k) if method == "harris" else None
+        if method == "noble":
+            mode, p1, p2 = cornerness_jit.NOBLE, eps, 0.0
+        elif factors is not None:
+            mode, (p1, p2) = cornerness_jit.HARRIS_PRODUCT, factors
+        else:
+            mode, p1, p2 = cornerness_jit.HARRIS, k, 0.0
+
+        def compiled_rows(a: int, b: int) -> F32Array:
+            return cornerness_jit.cornerness_rows(gray, g_d, dg_d, g_i, mode, p1, p2, a, b)
+
+        return compiled_rows
+    h, halo = gray.shape[0], _halo(sigma_d, sigma_i)
+
+    def filtered_rows(a: int, b: int) -> F32Array:
+        top, bottom = max(0, a - halo), min(h, b + halo)
+        block = _cornerness(gray[top:bottom], method, sigma_d, sigma_i, k, eps)
+        return cast(F32Array, block[a - top : b - top])
+
+    return filtered_rows
+
+
+def load_kernels() -> None:
+    """Compile the cornerness kernel (:mod:`vision.cornerness_jit`), or load it from
+    numba's cache, now rather than in the first frame: about 4 s uncached, 0.3 s cached.
+    A process that must answer its first frame in time calls it at start-up."""
+    gray = np.zeros((16, 16), np.uint8)
+    for method in _METHODS:
+        _rows_of_cornerness(gray, method, 1.0, 2.0, 0.04, 1e-6)(0, 16)
+
+
 class _Blocks:
     """Row-block indices handed to whichever thread asks first; the caller waits for all.
 
@@ -296,9 +343,15 @@ def _helper_pool(workers: int) -> ThreadPoolExecutor:
         return _pools[workers]
 
 
-def _local_maxima(c: F32Array, size: int) -> NDArray[np.uint8]:
-    """255 where ``c`` is the maximum of its ``size`` x ``size`` window (edges replicated)."""
+def _local_maxima(c: F32Array, size: int, level: float = -np.inf) -> NDArray[np.uint8]:
+    """255 where ``c`` is the maximum of its ``size`` x ``size`` window (edges replicated)
+    and at least ``level`` (compared in float32, as numpy compares ``c >= level``).
+
+    The level is folded into the window maximum: ``c == max(window max, level)`` holds
+    exactly where both conditions do, so it costs one in-place pass, not two."""
     local_max = cv2.dilate(c, np.ones((size, size), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    if level > -np.inf:
+        cv2.max(local_max, float(np.float32(level)), dst=local_max)
     return cast(NDArray[np.uint8], cv2.compare(c, local_max, cv2.CMP_EQ))
 
 
@@ -311,9 +364,10 @@ def _blockwise(
     eps: float,
     lo_hi: tuple[float, float] | None = None,
     nms_size: int = 0,
+    nms_level: float = -np.inf,
 ) -> tuple[F32Array, NDArray[np.uint8] | None]:
-    """Cornerness of the whole image and, with ``nms_size`` > 0, its local maxima
-    (:func:`_local_maxima`), on ``cv2.getNumThreads()`` threads.
+    """Cornerness of the whole image and, with ``nms_size`` > 0, its local maxima of at
+    least ``nms_level`` (:func:`_local_maxima`), on ``cv2.getNumThreads()`` threads.
 
     OpenCV's separable filters run on one thread (``cv2.cornerHarris`` uses them all), so a
     large frame is cut into blocks of rows that the calling thread and helper threads take
@@ -332,18 +386,19 @@ def _blockwise(
             "float32 cornerness (intensity^4) overflows: scale the image down"
         )
     if lo == hi:  # M = 0 exactly (the filters would leave 1e-6 rounding): all maxima
-        flat = np.full(gray.shape, 255, np.uint8) if nms_size else None
+        flat = np.full(gray.shape, 255 if 0.0 >= nms_level else 0, np.uint8) if nms_size else None
         return np.zeros(gray.shape, dtype=np.float32), flat
     h, w = gray.shape
     halo = _halo(sigma_d, sigma_i)
+    cornerness = _rows_of_cornerness(gray, method, sigma_d, sigma_i, k, eps)
     threads = cv2.getNumThreads()
     # a multiple of the thread count, so that the threads finish together (3 blocks on 2
     # threads put 2/3 of the work on one of them)
     per_thread = max(1, round(h * w / (threads * _BLOCK_PIXELS)))
     n = max(1, min(threads * per_thread, h // (2 * halo))) if threads > 1 else 1
     if n == 1:
-        c = cast(F32Array, _cornerness(gray, method, sigma_d, sigma_i, k, eps))
-        return c, _local_maxima(c, nms_size) if nms_size else None
+        c = cornerness(0, h)
+        return c, _local_maxima(c, nms_size, nms_level) if nms_size else None
     out = np.empty(gray.shape, dtype=np.float32)
     maxima = np.empty(gray.shape, dtype=np.uint8) if nms_size else None
     reach = nms_size // 2
@@ -355,12 +410,10 @@ def _blockwise(
             try:
                 a, b = int(bounds[i]), int(bounds[i + 1])
                 ca, cb = max(0, a - reach), min(h, b + reach)  # rows the maxima look at
-                top, bottom = max(0, ca - halo), min(h, cb + halo)
-                block = _cornerness(gray[top:bottom], method, sigma_d, sigma_i, k, eps)
-                rows = block[ca - top : cb - top]
+                rows = cornerness(ca, cb)
                 out[a:b] = rows[a - ca : b - ca]
                 if maxima is not None:
-                    maxima[a:b] = _local_maxima(rows, nms_size)[a - ca : b - ca]
+                    maxima[a:b] = _local_maxima(rows, nms_size, nms_level)[a - ca : b - ca]
             except BaseException as exc:  # handed to the calling thread, re-raised there
                 blocks.finish(exc)
                 return
@@ -653,21 +706,26 @@ def detect_corners(
     gray = _to_gray(img)
     lo, hi, _, _ = cv2.minMaxLoc(gray)
     size = 2 * min_distance + 1
-    c, maxima = _blockwise(gray, method, sd, si, kk, ee, (lo, hi), size)
-    assert maxima is not None
-    peak_c = float(c.max())
     floor = (_FLOOR_REL * max(abs(lo), abs(hi), 1.0)) ** (4 if method == "harris" else 2)
-    level = max(abs_thr, rel * peak_c, floor)
-    if peak_c < level:
-        return _empty()
-
-    mask = maxima  # 255 where C is its window's maximum
-    cv2.bitwise_and(mask, (c >= level).view(np.uint8), dst=mask)  # 1 where also >= level
+    # The maxima at or above the fixed part of the level are found block by block (on the
+    # helper threads); the relative part needs the peak, which is one of them: the
+    # image's maximum is its own window's maximum.
+    fixed = max(abs_thr, floor)
+    if not fixed <= float(np.finfo(np.float32).max):
+        return _empty()  # above any float32 response
+    c, mask = _blockwise(gray, method, sd, si, kk, ee, (lo, hi), size, fixed)
+    assert mask is not None  # 255 where C is its window's maximum and >= fixed
     found = cv2.findNonZero(mask)  # raster order
     if found is None:
         return _empty()
     cols, rows = found.reshape(-1, 2).astype(np.intp).T
-    keep = _first_of_plateaus(rows, cols, c[rows, cols], int(min_distance), mask)
+    values = c[rows, cols]
+    strong = values >= rel * float(values.max())  # float32, like the fixed part
+    if not strong.all():
+        rows, cols, values = rows[strong], cols[strong], values[strong]
+    # Maxima below the level left in the mask never matter there: two maxima within one
+    # window have equal C (each is the other's window's maximum).
+    keep = _first_of_plateaus(rows, cols, values, int(min_distance), mask)
     if keep is not None:
         rows, cols = rows[keep], cols[keep]
     if inside is not None:

@@ -1,0 +1,87 @@
+"""The compiled cornerness kernel (vision.cornerness_jit) against OpenCV's filters."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from vision import cornerness_jit as cj
+from vision.corners import (
+    _cornerness,  # the filters' single-block kernel: the reference
+    _gaussian_kernels,
+    _harris_factors,
+    harris_response,
+    noble_response,
+)
+
+G_D, DG_D = _gaussian_kernels(1.0)
+G_I, _ = _gaussian_kernels(2.0)
+
+
+def scene(shape: tuple[int, int], seed: int = 0) -> np.ndarray:
+    """uint8 grey: smooth noise, rectangles and a disc (corners, edges and flat parts)."""
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur(rng.uniform(40, 200, size=shape), (0, 0), 1.5)
+    h, w = shape
+    img[h // 4 : h // 2, w // 5 : w // 2] = 230
+    img[h // 2 : 3 * h // 4, w // 2 : 4 * w // 5] = 20
+    cv2.circle(img, (w // 3, 2 * h // 3), max(1, min(h, w) // 6), 180, -1)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def modes(k: float) -> list[tuple[str, int, float, float, float]]:
+    """(method, kernel mode, p1, p2, k) for Harris at ``k`` and Noble."""
+    factors = _harris_factors(k)
+    if factors is None:
+        harris = ("harris", cj.HARRIS, k, 0.0, k)
+    else:
+        harris = ("harris", cj.HARRIS_PRODUCT, factors[0], factors[1], k)
+    return [harris, ("noble", cj.NOBLE, 1e-6, 0.0, k)]
+
+
+@pytest.mark.parametrize("shape", [(7, 7), (8, 11), (40, 300), (480, 640)])
+@pytest.mark.parametrize("k", [0.04, 0.3])  # the product form, and the plain eq 7
+def test_kernel_equals_the_filters_to_float32_rounding(shape: tuple[int, int], k: float) -> None:
+    gray = scene(shape)
+    assert cj.supported(gray, len(G_D), len(G_I))
+    for method, mode, p1, p2, kk in modes(k):
+        ref = _cornerness(gray, method, 1.0, 2.0, kk, 1e-6).astype(np.float64)
+        got = cj.cornerness_rows(gray, G_D, DG_D, G_I, mode, p1, p2, 0, shape[0])
+        assert got.dtype == np.float32 and got.shape == shape
+        # float32 sums in another order: a few ulps of the largest response (k = 0.3
+        # subtracts two large terms: cancellation, 10x more)
+        tol = (2e-6 if k < 0.25 else 2e-5) * np.abs(ref).max()
+        np.testing.assert_allclose(got, ref, rtol=0, atol=tol)
+
+
+def test_rows_are_the_whole_images_rows_bit_for_bit() -> None:
+    gray = scene((120, 90), seed=3)
+    for _, mode, p1, p2, _ in modes(0.04):
+        whole = cj.cornerness_rows(gray, G_D, DG_D, G_I, mode, p1, p2, 0, 120)
+        for a, b in ((0, 1), (0, 7), (5, 40), (57, 120), (119, 120)):
+            part = cj.cornerness_rows(gray, G_D, DG_D, G_I, mode, p1, p2, a, b)
+            np.testing.assert_array_equal(part, whole[a:b])
+
+
+def test_the_responses_take_the_kernel_for_uint8_and_the_filters_otherwise() -> None:
+    gray = scene((60, 80), seed=5)
+    compiled = cj.cornerness_rows(gray, G_D, DG_D, G_I, *modes(0.04)[0][1:4], 0, 60)
+    np.testing.assert_array_equal(harris_response(gray), compiled)
+    as_float = gray.astype(np.float32)  # same values, another dtype: the filters
+    np.testing.assert_array_equal(
+        harris_response(as_float), _cornerness(as_float, "harris", 1.0, 2.0, 0.04, 0.0)
+    )
+    np.testing.assert_array_equal(  # another scale: the filters (the kernel has 7/13 taps)
+        noble_response(gray, sigma_i=1.5), _cornerness(gray, "noble", 1.0, 1.5, 0.0, 1e-6)
+    )
+
+
+def test_supported_needs_uint8_2d_contiguous_and_7_px() -> None:
+    gray = scene((20, 20))
+    assert cj.supported(gray, 7, 13)
+    assert not cj.supported(gray, 7, 11)  # another sigma_i
+    assert not cj.supported(gray.astype(np.uint16), 7, 13)
+    assert not cj.supported(gray[:, ::2], 7, 13)  # strided
+    assert not cj.supported(gray[:6], 7, 13)  # one reflection would not reach
+    assert cj.supported(gray[:7, :7].copy(), 7, 13)
