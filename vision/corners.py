@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vision import cornerness_jit
+from vision import corners_jit
 
 __all__ = [
     "CornerInputError",
@@ -64,7 +64,6 @@ _DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 _BORDER = cv2.BORDER_REFLECT_101
 _TRUNCATE = 3.0  # Gaussian kernels are cut at 3 sigma
 _BLOCK_PIXELS = 80_000  # about the pixels per block of rows shared among threads (4 at 640x480)
-_WINDOW = 2  # half-size of the thesis' 5x5 descriptor window, pixels
 # Responses below (_FLOOR_REL * peak intensity)^p (p = 4 Harris, 2 Noble) are float32
 # rounding noise of the filters (about 1e-6 grey levels per pixel), never corners.
 _FLOOR_REL = 1e-5
@@ -258,22 +257,22 @@ def _rows_of_cornerness(
     """``rows(a, b)``: rows ``a..b-1`` of the whole image's cornerness (eq 7 or eq 8).
 
     A uint8 image at the default scales goes through the compiled single-pass kernel
-    (:mod:`vision.cornerness_jit`, to float32 rounding the same as the filters, 2-3x
+    (:mod:`vision.corners_jit`, to float32 rounding the same as the filters, 2-3x
     faster); any other through OpenCV's filters (:func:`_cornerness`) on the rows grown by
     the halo, so that they are exactly the whole-frame computation's."""
     g_d, dg_d = _gaussian_kernels(sigma_d)
     g_i, _ = _gaussian_kernels(sigma_i)
-    if cornerness_jit.supported(gray, len(g_d), len(g_i)):
+    if corners_jit.supported(gray, len(g_d), len(g_i)):
         factors = _harris_factors(k) if method == "harris" else None
         if method == "noble":
-            mode, p1, p2 = cornerness_jit.NOBLE, eps, 0.0
+            mode, p1, p2 = corners_jit.NOBLE, eps, 0.0
         elif factors is not None:
-            mode, (p1, p2) = cornerness_jit.HARRIS_PRODUCT, factors
+            mode, (p1, p2) = corners_jit.HARRIS_PRODUCT, factors
         else:
-            mode, p1, p2 = cornerness_jit.HARRIS, k, 0.0
+            mode, p1, p2 = corners_jit.HARRIS, k, 0.0
 
         def compiled_rows(a: int, b: int) -> F32Array:
-            return cornerness_jit.cornerness_rows(gray, g_d, dg_d, g_i, mode, p1, p2, a, b)
+            return corners_jit.cornerness_rows(gray, g_d, dg_d, g_i, mode, p1, p2, a, b)
 
         return compiled_rows
     h, halo = gray.shape[0], _halo(sigma_d, sigma_i)
@@ -287,12 +286,14 @@ def _rows_of_cornerness(
 
 
 def load_kernels() -> None:
-    """Compile the cornerness kernel (:mod:`vision.cornerness_jit`), or load it from
-    numba's cache, now rather than in the first frame: about 4 s uncached, 0.3 s cached.
-    A process that must answer its first frame in time calls it at start-up."""
-    gray = np.zeros((16, 16), np.uint8)
-    for method in _METHODS:
-        _rows_of_cornerness(gray, method, 1.0, 2.0, 0.04, 1e-6)(0, 16)
+    """Compile the kernels of :mod:`vision.corners_jit` for a camera frame's types (BGR
+    uint8), or load them from numba's cache, now rather than in the first frame: about
+    10 s uncached, 0.4 s cached. A process that must answer its first frame in time calls
+    it at start-up."""
+    bgr = np.zeros((32, 32, 3), np.uint8)
+    bgr[8:24, 8:24] = (40, 160, 220)  # a square: four corners, so every kernel runs
+    if len(detect_corners(bgr)) == 0:  # pragma: no cover (a square has corners)
+        raise RuntimeError("load_kernels: no corners found on its test square")
 
 
 class _Blocks:
@@ -480,43 +481,12 @@ def noble_response(
 # ---------------------------------------------------------------------------- descriptors
 
 
-def _windows(image: np.ndarray, idx: NDArray[np.intp]) -> np.ndarray:
-    """The 5x5 windows around pixel indices ``idx`` (N, 2) (col, row): shape (N, 5, 5, ...).
-
-    Windows at the image border repeat the edge pixels.
-    """
-    off = np.arange(-_WINDOW, _WINDOW + 1)
-    h, w = image.shape[:2]
-    rows = idx[:, 1, None] + off
-    cols = idx[:, 0, None] + off
-    if rows.min() < 0 or cols.min() < 0 or rows.max() >= h or cols.max() >= w:
-        rows, cols = np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)
-    return image[rows[:, :, None], cols[:, None, :]]
-
-
 def _area(gray: np.ndarray, idx: NDArray[np.intp]) -> F64Array:
-    win = _windows(gray, idx).reshape(len(idx), -1)
-    lo, hi = win.min(axis=1).astype(np.float64), win.max(axis=1).astype(np.float64)
-    level = lo + 0.5 * (hi - lo)
-    return np.count_nonzero(win > level[:, None], axis=1).astype(np.float64)
+    return cast(F64Array, corners_jit.area(gray, idx[:, 0], idx[:, 1]))
 
 
 def _hue(bgr: np.ndarray, idx: NDArray[np.intp]) -> F64Array:
-    win = _windows(bgr, idx).reshape(len(idx), -1, 3).astype(np.float64)
-    b, g, r = win[..., 0], win[..., 1], win[..., 2]
-    # two-argument maxima: a reduction over the 3-long channel axis costs 15x more
-    v = np.maximum(np.maximum(b, g), r)
-    delta = v - np.minimum(np.minimum(b, g), r)
-    safe = np.where(delta > 0, delta, 1.0)
-    # Matlab rgb2hsv: sextant by the largest channel (blue wins ties, then green), hue/6.
-    h = np.where(v == r, (g - b) / safe, 0.0)
-    h = np.where(v == g, 2.0 + (b - r) / safe, h)
-    h = np.where(v == b, 4.0 + (r - g) / safe, h)
-    h = np.where(delta > 0, h / 6.0, 0.0)
-    ang = 2.0 * np.pi * h
-    s, c = np.sin(ang).mean(axis=1), np.cos(ang).mean(axis=1)
-    mean = np.where(np.hypot(s, c) > 1e-12, np.arctan2(s, c) / (2.0 * np.pi), 0.0) % 1.0
-    return np.where(mean >= 1.0, 0.0, mean)  # -tiny % 1.0 rounds to 1.0
+    return cast(F64Array, corners_jit.hue(bgr, idx[:, 0], idx[:, 1]))
 
 
 def corner_area(gray: ArrayLike, points: ArrayLike) -> F64Array:
@@ -566,24 +536,6 @@ def corner_hue(bgr: ArrayLike, points: ArrayLike) -> F64Array:
 
 
 # ---------------------------------------------------------------------------- detection
-
-
-def _subpixel(c: F32Array, rows: NDArray[np.intp], cols: NDArray[np.intp]) -> F64Array:
-    """Vertex of the parabola through each peak and its 4-neighbours, per axis: (N, 2)."""
-    h, w = c.shape
-    offsets = np.zeros((len(rows), 2))
-    for axis, (dr, dc, n) in enumerate(((0, 1, w), (1, 0, h))):
-        pos = cols if axis == 0 else rows
-        inner = (pos > 0) & (pos < n - 1)
-        r, q = rows[inner], cols[inner]
-        f0 = c[r, q].astype(np.float64)
-        fm = c[r - dr, q - dc].astype(np.float64)
-        fp = c[r + dr, q + dc].astype(np.float64)
-        curv = fm - 2.0 * f0 + fp
-        ok = curv < 0
-        off = np.where(ok, 0.5 * (fm - fp) / np.where(ok, curv, -1.0), 0.0)
-        offsets[inner, axis] = np.clip(off, -0.5, 0.5)
-    return offsets
 
 
 def _vertex(gray: np.ndarray, points: F64Array, sigma_i: float) -> F64Array:
@@ -741,7 +693,7 @@ def detect_corners(
     rows, cols, resp = rows[order], cols[order], resp[order]
     points = np.column_stack((cols, rows)).astype(np.float64)
     if refine != "none" and len(rows):
-        points += _subpixel(c, rows, cols)
+        points += corners_jit.subpixel(c, cols, rows)  # the parabolas' vertices
     if refine == "vertex" and len(rows):
         points = _vertex(gray, points, si)
     idx = np.column_stack((cols, rows))

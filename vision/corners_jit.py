@@ -1,4 +1,5 @@
-"""The Harris and Noble cornerness (thesis eq 6-8) at the default scales, compiled.
+"""The corner detector's compiled parts: the Harris and Noble cornerness (thesis eq 6-8)
+at the default scales, and the per-corner descriptors and sub-pixel offsets (2.4, 2.5.1).
 
 :func:`cornerness_rows` computes rows ``a..b-1`` of what :func:`vision.corners._cornerness`
 computes with OpenCV's separable filters, for a uint8 grey image at ``sigma_d`` = 1 and
@@ -14,6 +15,10 @@ a vector loop over the columns. At 640 x 320 it takes about 1.1 ms where the fil
 2.6 ms on one thread (scratch measurement, same process, 2026-12-20). It runs without the
 GIL, so row blocks run on several threads (:func:`vision.corners._blockwise`).
 
+The per-corner parts are compiled as well (:func:`area`, :func:`hue`, :func:`subpixel`):
+a loop over some 20-200 corners instead of some 25 numpy calls on (N, 25) arrays each
+(0.4 ms of a frame's 0.5 ms tail, 2026-12-20).
+
 Modes: ``HARRIS_PRODUCT`` (eq 7 as ``(s (a - alpha c)) (s (c - alpha a)) - b^2``, see
 :func:`vision.corners._harris_factors`), ``HARRIS`` (eq 7 as ``ac - b^2 - k (a + c)^2``,
 for k outside (0, 1/4]) and ``NOBLE`` (eq 8, ``(ac - b^2) / (a + c + eps)``), where
@@ -27,7 +32,17 @@ from numpy.typing import NDArray
 
 from vision.jit import compiled
 
-__all__ = ["HARRIS", "HARRIS_PRODUCT", "NOBLE", "TAPS", "cornerness_rows", "supported"]
+__all__ = [
+    "HARRIS",
+    "HARRIS_PRODUCT",
+    "NOBLE",
+    "TAPS",
+    "area",
+    "cornerness_rows",
+    "hue",
+    "subpixel",
+    "supported",
+]
 
 HARRIS_PRODUCT, HARRIS, NOBLE = 0, 1, 2
 #: Taps of the derivative-scale and integration-scale kernels the kernel is written for.
@@ -201,3 +216,99 @@ def _kernel(
         else:
             for x in range(w):
                 o[x] = (sa[x] * sc[x] - sb[x] * sb[x]) / (sa[x] + sc[x] + p1)
+
+
+# ---------------------------------------------------------------------------- per corner
+_WINDOW = 2  # half-size of the thesis' 5x5 descriptor window, pixels
+
+
+@compiled
+def _clip(i: int, n: int) -> int:  # an index clipped to 0..n-1 (the edge pixel repeated)
+    return 0 if i < 0 else (n - 1 if i >= n else i)
+
+
+@compiled
+def area(gray: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Thesis 2.5.1 "area" at pixels ``(cols[i], rows[i])`` of grey ``(H, W)``: the 5x5
+    window (edge pixels repeated at the border) binarized at ``min + (max - min) / 2``
+    (float64), the count of pixels above it; float64 ``(N,)``."""
+    h, w = gray.shape
+    n = len(rows)
+    out = np.zeros(n)
+    win = np.empty(25)
+    for i in range(n):
+        k = 0
+        for dr in range(-_WINDOW, _WINDOW + 1):
+            r = _clip(rows[i] + dr, h)
+            for dc in range(-_WINDOW, _WINDOW + 1):
+                win[k] = gray[r, _clip(cols[i] + dc, w)]
+                k += 1
+        lo, hi = win.min(), win.max()
+        level = lo + 0.5 * (hi - lo)
+        out[i] = np.count_nonzero(win > level)
+    return out
+
+
+@compiled
+def hue(bgr: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Circular mean hue (Matlab ``rgb2hsv`` scale, [0, 1)) of the 5x5 window (edge pixels
+    repeated) at pixels ``(cols[i], rows[i])`` of BGR ``(H, W, 3)``; float64 ``(N,)``.
+
+    Per pixel: v = max(b, g, r), delta = v - min; the sextant by the largest channel (blue
+    wins ties, then green); achromatic pixels (delta = 0) have hue 0. The mean is that of
+    the unit vectors at 2 pi h (0 when they cancel)."""
+    h, w = bgr.shape[:2]
+    n = len(rows)
+    out = np.zeros(n)
+    two_pi = 2.0 * np.pi
+    for i in range(n):
+        s = 0.0
+        c = 0.0
+        for dr in range(-_WINDOW, _WINDOW + 1):
+            r = _clip(rows[i] + dr, h)
+            for dc in range(-_WINDOW, _WINDOW + 1):
+                q = _clip(cols[i] + dc, w)
+                b, g = np.float64(bgr[r, q, 0]), np.float64(bgr[r, q, 1])
+                rr = np.float64(bgr[r, q, 2])
+                v = max(max(b, g), rr)
+                delta = v - min(min(b, g), rr)
+                hh = 0.0
+                if delta > 0:
+                    if v == b:
+                        hh = 4.0 + (rr - g) / delta
+                    elif v == g:
+                        hh = 2.0 + (b - rr) / delta
+                    else:
+                        hh = (g - b) / delta
+                    hh /= 6.0
+                s += np.sin(two_pi * hh)
+                c += np.cos(two_pi * hh)
+        s /= 25.0
+        c /= 25.0
+        mean = np.arctan2(s, c) / two_pi % 1.0 if np.hypot(s, c) > 1e-12 else 0.0
+        out[i] = 0.0 if mean >= 1.0 else mean  # -tiny % 1.0 rounds to 1.0
+    return out
+
+
+@compiled
+def subpixel(c: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Offsets (N, 2) (col, row) of the vertex of the parabola through each peak of ``c``
+    and its two neighbours along each axis (float64), within +-0.5 px; 0 on an axis where
+    the peak is on the image's edge or the parabola does not open downwards."""
+    h, w = c.shape
+    n = len(rows)
+    out = np.zeros((n, 2))
+    for i in range(n):
+        r, q = rows[i], cols[i]
+        f0 = np.float64(c[r, q])  # (numba's float() keeps a float32)
+        if 0 < q < w - 1:
+            fm, fp = np.float64(c[r, q - 1]), np.float64(c[r, q + 1])
+            curv = fm - 2.0 * f0 + fp
+            if curv < 0:
+                out[i, 0] = min(0.5, max(-0.5, 0.5 * (fm - fp) / curv))
+        if 0 < r < h - 1:
+            fm, fp = np.float64(c[r - 1, q]), np.float64(c[r + 1, q])
+            curv = fm - 2.0 * f0 + fp
+            if curv < 0:
+                out[i, 1] = min(0.5, max(-0.5, 0.5 * (fm - fp) / curv))
+    return out

@@ -1,4 +1,4 @@
-"""The compiled cornerness kernel (vision.cornerness_jit) against OpenCV's filters."""
+"""The compiled cornerness kernel (vision.corners_jit) against OpenCV's filters."""
 
 from __future__ import annotations
 
@@ -6,11 +6,13 @@ import cv2
 import numpy as np
 import pytest
 
-from vision import cornerness_jit as cj
+from vision import corners_jit as cj
 from vision.corners import (
     _cornerness,  # the filters' single-block kernel: the reference
     _gaussian_kernels,
     _harris_factors,
+    corner_area,
+    corner_hue,
     harris_response,
     noble_response,
 )
@@ -85,3 +87,23 @@ def test_supported_needs_uint8_2d_contiguous_and_7_px() -> None:
     assert not cj.supported(gray[:, ::2], 7, 13)  # strided
     assert not cj.supported(gray[:6], 7, 13)  # one reflection would not reach
     assert cj.supported(gray[:7, :7].copy(), 7, 13)
+
+
+def test_subpixel_is_the_vertex_of_a_parabola_and_zero_at_the_edge() -> None:
+    r, q = np.mgrid[0:12, 0:20]
+    c = (100.0 - (q - 10.3) ** 2 - 2.0 * (r - 5.8) ** 2).astype(np.float32)
+    cols, rows = np.array([10, 0, 10, 19]), np.array([6, 6, 0, 11])
+    off = cj.subpixel(c, cols, rows)
+    np.testing.assert_allclose(off[0], [0.3, -0.2], atol=1e-5)  # exact for a parabola
+    assert off[1, 0] == 0.0 and off[2, 1] == 0.0 and off[3].tolist() == [0.0, 0.0]
+    # a valley (curvature >= 0) gives no offset; a far vertex is clipped to half a pixel
+    assert cj.subpixel(-c, cols[:1], rows[:1]).tolist() == [[0.0, 0.0]]
+    ramp = (q * 10.0 - 0.01 * q**2 - 0.01 * r**2).astype(np.float32)
+    assert cj.subpixel(ramp, cols[:1], rows[:1])[0, 0] == 0.5
+
+
+def test_descriptors_of_no_points_are_empty() -> None:
+    bgr = np.dstack([scene((20, 30))] * 3)
+    for fn in (corner_area, corner_hue):
+        out = fn(bgr, np.zeros((0, 2)))
+        assert out.shape == (0,) and out.dtype == np.float64
