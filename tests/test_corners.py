@@ -20,6 +20,7 @@ from vision.corners import (
     _blockwise,  # the row-block driver and the single-block kernels, to check the blocking
     _cornerness,
     _local_maxima,
+    _maxima,
     corner_area,
     corner_hue,
     detect_corners,
@@ -224,17 +225,19 @@ def test_row_blocks_and_threads_equal_whole_frame(one_opencv_thread: None, dtype
     parallel = harris_response(img), noble_response(img)
     for w, p in zip(whole, parallel, strict=True):
         np.testing.assert_array_equal(p, w)
-    # the local maxima computed block by block (each block's response grown by the
-    # window), with and without a level folded in
-    for size, level in ((3, -np.inf), (13, -np.inf), (41, -np.inf), (13, 10.0)):
-        c, maxima = _blockwise(img, "harris", 1.0, 2.0, 0.04, 0.0, None, size, level)
-        assert maxima is not None
-        np.testing.assert_array_equal(c, whole[0])
-        expected = _local_maxima(whole[0], size)
-        if level > -np.inf:
-            expected &= (whole[0] >= level).view(np.uint8) * 255
-            assert 0 < np.count_nonzero(expected) < np.count_nonzero(_local_maxima(c, size))
-        np.testing.assert_array_equal(maxima, expected)
+    np.testing.assert_array_equal(_blockwise(img, "harris", 1.0, 2.0, 0.04, 0.0)[0], whole[0])
+    assert _blockwise(img, "harris", 1.0, 2.0, 0.04, 0.0)[1] == whole[0].max()  # the peak
+    # the maxima at or above a level: a few candidates checked one by one (99th
+    # percentile), or many (median) from one dilation; the same as the dilation's
+    c = whole[0]
+    for md in (1, 6, 20):
+        for q in (99, 50):
+            level = float(np.percentile(c, q))
+            expected = np.nonzero((_local_maxima(c, 2 * md + 1) > 0) & (c >= np.float32(level)))
+            rows, cols = _maxima(c, level, md)
+            np.testing.assert_array_equal(rows, expected[0])
+            np.testing.assert_array_equal(cols, expected[1])
+            assert len(rows) > 0
     parallel_corners = detect_corners(img, min_distance=6)
     cv2.setNumThreads(1)
     single_corners = detect_corners(img, min_distance=6)

@@ -107,3 +107,15 @@ def test_descriptors_of_no_points_are_empty() -> None:
     for fn in (corner_area, corner_hue):
         out = fn(bgr, np.zeros((0, 2)))
         assert out.shape == (0,) and out.dtype == np.float64
+
+
+def test_window_maxima_equals_the_dilation_with_ties_and_borders() -> None:
+    rng = np.random.default_rng(7)
+    c = np.round(rng.random((30, 41)) * 6).astype(np.float32)  # many equal values
+    rows, cols = (a.ravel() for a in np.indices(c.shape))
+    for r in (0, 1, 3, 12):
+        dilated = cv2.dilate(
+            c, np.ones((2 * r + 1, 2 * r + 1), np.uint8), borderType=cv2.BORDER_REPLICATE
+        )
+        got = cj.window_maxima(c, cols, rows, r).reshape(c.shape)
+        np.testing.assert_array_equal(got, c == dilated)

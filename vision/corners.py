@@ -253,8 +253,9 @@ def _cornerness(
 
 def _rows_of_cornerness(
     gray: np.ndarray, method: str, sigma_d: float, sigma_i: float, k: float, eps: float
-) -> Callable[[int, int], F32Array]:
-    """``rows(a, b)``: rows ``a..b-1`` of the whole image's cornerness (eq 7 or eq 8).
+) -> Callable[[int, int, F32Array], None]:
+    """``rows(a, b, dst)``: rows ``a..b-1`` of the whole image's cornerness (eq 7 or eq 8)
+    written to ``dst`` (float32, ``(b - a, W)``).
 
     A uint8 image at the default scales goes through the compiled single-pass kernel
     (:mod:`vision.corners_jit`, to float32 rounding the same as the filters, 2-3x
@@ -271,16 +272,16 @@ def _rows_of_cornerness(
         else:
             mode, p1, p2 = corners_jit.HARRIS, k, 0.0
 
-        def compiled_rows(a: int, b: int) -> F32Array:
-            return corners_jit.cornerness_rows(gray, g_d, dg_d, g_i, mode, p1, p2, a, b)
+        def compiled_rows(a: int, b: int, dst: F32Array) -> None:
+            corners_jit.cornerness_rows(gray, g_d, dg_d, g_i, mode, p1, p2, a, b, dst)
 
         return compiled_rows
     h, halo = gray.shape[0], _halo(sigma_d, sigma_i)
 
-    def filtered_rows(a: int, b: int) -> F32Array:
+    def filtered_rows(a: int, b: int, dst: F32Array) -> None:
         top, bottom = max(0, a - halo), min(h, b + halo)
         block = _cornerness(gray[top:bottom], method, sigma_d, sigma_i, k, eps)
-        return cast(F32Array, block[a - top : b - top])
+        dst[:] = block[a - top : b - top]
 
     return filtered_rows
 
@@ -364,19 +365,13 @@ def _blockwise(
     k: float,
     eps: float,
     lo_hi: tuple[float, float] | None = None,
-    nms_size: int = 0,
-    nms_level: float = -np.inf,
-) -> tuple[F32Array, NDArray[np.uint8] | None]:
-    """Cornerness of the whole image and, with ``nms_size`` > 0, its local maxima of at
-    least ``nms_level`` (:func:`_local_maxima`), on ``cv2.getNumThreads()`` threads.
+) -> tuple[F32Array, float]:
+    """Cornerness of the whole image and its maximum, on ``cv2.getNumThreads()`` threads.
 
-    OpenCV's separable filters run on one thread (``cv2.cornerHarris`` uses them all), so a
-    large frame is cut into blocks of rows that the calling thread and helper threads take
-    in turn. A block is read with a halo of ``r_d + r_i`` rows (the two kernel radii), so
-    its rows are exactly those of the whole-frame computation, borders included; for the
-    maxima its cornerness is computed ``nms_size // 2`` rows further on each side, so they
-    are exact too (the window's replicated border only ever reaches rows outside the
-    block, or the image's own edge). Blocks are handed out first come, first served, so a
+    The frame is cut into blocks of rows that the calling thread and helper threads take in
+    turn (the compiled kernel and OpenCV's separable filters each run on one thread).
+    Each block's rows are exactly those of the whole-frame computation, borders included
+    (:func:`_rows_of_cornerness`). Blocks are handed out first come, first served, so a
     helper the OS schedules late just takes fewer (or none: the calling thread does them
     all). ``lo_hi`` (the grey image's min and max) is computed unless the caller has it.
     """
@@ -386,35 +381,29 @@ def _blockwise(
             f"image intensities reach {max(abs(lo), abs(hi)):g}; above {_MAX_INTENSITY:g} the "
             "float32 cornerness (intensity^4) overflows: scale the image down"
         )
-    if lo == hi:  # M = 0 exactly (the filters would leave 1e-6 rounding): all maxima
-        flat = np.full(gray.shape, 255 if 0.0 >= nms_level else 0, np.uint8) if nms_size else None
-        return np.zeros(gray.shape, dtype=np.float32), flat
+    if lo == hi:  # M = 0 exactly (the filters would leave 1e-6 rounding)
+        return np.zeros(gray.shape, dtype=np.float32), 0.0
     h, w = gray.shape
     halo = _halo(sigma_d, sigma_i)
     cornerness = _rows_of_cornerness(gray, method, sigma_d, sigma_i, k, eps)
+    out = np.empty(gray.shape, dtype=np.float32)
     threads = cv2.getNumThreads()
     # a multiple of the thread count, so that the threads finish together (3 blocks on 2
     # threads put 2/3 of the work on one of them)
     per_thread = max(1, round(h * w / (threads * _BLOCK_PIXELS)))
     n = max(1, min(threads * per_thread, h // (2 * halo))) if threads > 1 else 1
     if n == 1:
-        c = cornerness(0, h)
-        return c, _local_maxima(c, nms_size, nms_level) if nms_size else None
-    out = np.empty(gray.shape, dtype=np.float32)
-    maxima = np.empty(gray.shape, dtype=np.uint8) if nms_size else None
-    reach = nms_size // 2
-    bounds = np.linspace(0, h, n + 1).astype(int)
+        cornerness(0, h, out)
+        return out, float(cv2.minMaxLoc(out)[1])
     blocks = _Blocks(n)
+    peaks = [-np.inf] * n
 
     def work() -> None:
         while (i := blocks.take()) is not None:
             try:
-                a, b = int(bounds[i]), int(bounds[i + 1])
-                ca, cb = max(0, a - reach), min(h, b + reach)  # rows the maxima look at
-                rows = cornerness(ca, cb)
-                out[a:b] = rows[a - ca : b - ca]
-                if maxima is not None:
-                    maxima[a:b] = _local_maxima(rows, nms_size, nms_level)[a - ca : b - ca]
+                a, b = h * i // n, h * (i + 1) // n
+                cornerness(a, b, out[a:b])
+                peaks[i] = cv2.minMaxLoc(out[a:b])[1]
             except BaseException as exc:  # handed to the calling thread, re-raised there
                 blocks.finish(exc)
                 return
@@ -430,7 +419,7 @@ def _blockwise(
     blocks.wait()
     if blocks.error is not None:
         raise blocks.error
-    return out, maxima
+    return out, float(max(peaks))
 
 
 def harris_response(
@@ -657,27 +646,15 @@ def detect_corners(
 
     gray = _to_gray(img)
     lo, hi, _, _ = cv2.minMaxLoc(gray)
-    size = 2 * min_distance + 1
     floor = (_FLOOR_REL * max(abs(lo), abs(hi), 1.0)) ** (4 if method == "harris" else 2)
-    # The maxima at or above the fixed part of the level are found block by block (on the
-    # helper threads); the relative part needs the peak, which is one of them: the
-    # image's maximum is its own window's maximum.
-    fixed = max(abs_thr, floor)
-    if not fixed <= float(np.finfo(np.float32).max):
-        return _empty()  # above any float32 response
-    c, mask = _blockwise(gray, method, sd, si, kk, ee, (lo, hi), size, fixed)
-    assert mask is not None  # 255 where C is its window's maximum and >= fixed
-    found = cv2.findNonZero(mask)  # raster order
-    if found is None:
+    c, peak = _blockwise(gray, method, sd, si, kk, ee, (lo, hi))
+    level = max(abs_thr, rel * peak, floor)
+    if not peak >= level:
         return _empty()
-    cols, rows = found.reshape(-1, 2).astype(np.intp).T
-    values = c[rows, cols]
-    strong = values >= rel * float(values.max())  # float32, like the fixed part
-    if not strong.all():
-        rows, cols, values = rows[strong], cols[strong], values[strong]
-    # Maxima below the level left in the mask never matter there: two maxima within one
-    # window have equal C (each is the other's window's maximum).
-    keep = _first_of_plateaus(rows, cols, values, int(min_distance), mask)
+    rows, cols = _maxima(c, level, int(min_distance))
+    if len(rows) == 0:
+        return _empty()
+    keep = _first_of_plateaus(rows, cols, c[rows, cols], int(min_distance), c.shape)
     if keep is not None:
         rows, cols = rows[keep], cols[keep]
     if inside is not None:
@@ -704,12 +681,36 @@ def detect_corners(
     return Corners(points=points, response=resp, area=area, hue=hue)
 
 
+def _maxima(
+    c: F32Array, level: float, min_distance: int
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Rows and columns (raster order) of the pixels of ``c`` at or above ``level``
+    (compared in float32) that are the maximum of their ``(2 min_distance + 1)``-square
+    window (clipped to the image).
+
+    The pixels above the level are usually a few per corner: each is checked on its own
+    (:func:`vision.corners_jit.window_maxima`); when they are more than an eighth of the
+    image, all maxima come from one dilation (:func:`_local_maxima`) instead."""
+    scalar: Any = float(np.float32(level))  # a Scalar (the stubs know only arrays)
+    found = cv2.findNonZero(cv2.compare(c, scalar, cv2.CMP_GE))  # raster order
+    if found is None:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    if len(found) * 8 > c.size:
+        found = cv2.findNonZero(_local_maxima(c, 2 * min_distance + 1, level))
+        assert found is not None  # the peak is a maximum above the level
+        cols, rows = found.reshape(-1, 2).astype(np.intp).T
+        return rows, cols
+    cols, rows = found.reshape(-1, 2).astype(np.intp).T
+    keep = corners_jit.window_maxima(c, cols, rows, min_distance)
+    return rows[keep], cols[keep]
+
+
 def _first_of_plateaus(
     rows: NDArray[np.intp],
     cols: NDArray[np.intp],
     values: F32Array,
     min_distance: int,
-    mask: np.ndarray,
+    shape: tuple[int, ...],
 ) -> NDArray[np.bool_] | None:
     """Plateaus: which of the maxima (raster order) to keep, None for all of them.
 
@@ -717,7 +718,7 @@ def _first_of_plateaus(
     ``(2 min_distance + 1)``-square window. Two maxima that close are each in the other's
     window, so they have equal C: only maxima whose value repeats are compared, pairwise
     (there are none in a textured frame); many of them fall back to a dilation of the
-    ``mask`` of maxima (non-zero) by the window's preceding half.
+    maxima's mask (an image of ``shape``) by the window's preceding half.
     """
     v = np.sort(values)
     if not np.any(v[1:] == v[:-1]):
@@ -737,6 +738,8 @@ def _first_of_plateaus(
     before = np.zeros((size, size), np.uint8)
     before[:min_distance] = 1
     before[min_distance, :min_distance] = 1
+    mask = np.zeros(shape[:2], np.uint8)
+    mask[rows, cols] = 255
     earlier = cv2.dilate(mask, before, borderType=cv2.BORDER_CONSTANT, borderValue=0)
     keep[earlier[rows, cols] > 0] = False
     return keep

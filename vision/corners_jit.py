@@ -41,6 +41,7 @@ __all__ = [
     "cornerness_rows",
     "hue",
     "subpixel",
+    "window_maxima",
     "supported",
 ]
 
@@ -73,15 +74,18 @@ def cornerness_rows(
     p2: float,
     a: int,
     b: int,
+    out: NDArray[np.float32] | None = None,
 ) -> NDArray[np.float32]:
     """Rows ``a..b-1`` (0 <= a < b <= H) of the cornerness of ``gray`` (see the module
-    docstring; :func:`supported` must hold), float32 ``(b - a, W)``.
+    docstring; :func:`supported` must hold), float32 ``(b - a, W)``, written to ``out``
+    (C-contiguous, or a block of rows of such an array) when given.
 
     ``g_d``, ``dg_d``: the 7-tap Gaussian and derivative kernels (correlation kernels, as
     OpenCV takes them; the derivative is odd, the Gaussians even); ``g_i``: the 13-tap
     window. ``mode`` and ``p1``, ``p2``: ``HARRIS_PRODUCT`` (alpha, s), ``HARRIS`` (k, -)
     or ``NOBLE`` (eps, -)."""
-    out = np.empty((b - a, gray.shape[1]), np.float32)
+    if out is None:
+        out = np.empty((b - a, gray.shape[1]), np.float32)
     _kernel(gray, g_d, dg_d, g_i, mode, np.float32(p1), np.float32(p2), a, b, out)
     return out
 
@@ -216,6 +220,39 @@ def _kernel(
         else:
             for x in range(w):
                 o[x] = (sa[x] * sc[x] - sb[x] * sb[x]) / (sa[x] + sc[x] + p1)
+
+
+# ---------------------------------------------------------------------------- maxima
+
+
+@compiled
+def _window_max_at(c: np.ndarray, y0: int, x0: int, r: int) -> bool:
+    """Whether ``c[y0, x0]`` is the maximum of its ``(2r + 1)``-square window clipped to
+    ``c``; the 3x3 neighbourhood first (it rejects most pixels near a peak at once)."""
+    h, w = c.shape
+    v = c[y0, x0]
+    q = min(r, 1)
+    for y in range(max(0, y0 - q), min(h, y0 + q + 1)):
+        for x in range(max(0, x0 - q), min(w, x0 + q + 1)):
+            if c[y, x] > v:
+                return False
+    for y in range(max(0, y0 - r), min(h, y0 + r + 1)):
+        for x in range(max(0, x0 - r), min(w, x0 + r + 1)):
+            if c[y, x] > v:
+                return False
+    return True
+
+
+@compiled
+def window_maxima(c: np.ndarray, cols: np.ndarray, rows: np.ndarray, r: int) -> np.ndarray:
+    """Whether ``c[rows[i], cols[i]]`` is the maximum of its ``(2r + 1)``-square window
+    (clipped to ``c``: OpenCV's dilation with a replicated border), bool ``(N,)``. For the
+    few pixels of a large image above a threshold (some 3000 in a frame, of which some 20
+    pass the 3x3 check: 0.09 ms) instead of a dilation of all of it (0.5 ms)."""
+    out = np.empty(len(rows), np.bool_)
+    for i in range(len(rows)):
+        out[i] = _window_max_at(c, rows[i], cols[i], r)
+    return out
 
 
 # ---------------------------------------------------------------------------- per corner
