@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -139,6 +141,21 @@ def test_docking_path_boundary_conditions() -> None:
     np.testing.assert_allclose(pp[:, 2] / pp[:, 0], BR0[2] / BR0[0], rtol=1e-9)
     # derivatives agree with finite differences of the position
     np.testing.assert_allclose(np.gradient(pp[:, 0], tt)[5:-5], vv[5:-5, 0], rtol=1e-4)
+
+
+def test_docking_path_at_one_time_equals_the_array_path_bit_for_bit() -> None:
+    """The guidance's scalar calls take the plain-float path: the same numbers."""
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        t_f, b = float(rng.uniform(1.0, 60.0)), rng.normal(size=3) * 10.0
+        for t in (float(rng.uniform(-5.0, 70.0)), 0.0, t_f, t_f / 2, 7):
+            one = docking_path(t, b, t_f)
+            many = docking_path(np.array([t], dtype=np.float64), b, t_f)
+            for x, y in zip(one, many, strict=True):
+                assert x.shape == (1, 3)
+                np.testing.assert_array_equal(x, y)
+    with pytest.raises(ReferencePathError, match="finite"):
+        docking_path(math.nan, [1.0, 0.0, 0.0], 30.0)
 
 
 def test_docking_path_bad_input() -> None:

@@ -17,6 +17,8 @@ path holds ``BR(0)``; after ``t_f`` it holds zero (contact).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -61,6 +63,8 @@ def docking_path(
     BR_ddot : ndarray, shape (K, 3), m/s^2
     """
     b = _check(BR0, t_f)
+    if isinstance(t, float | int) and not isinstance(t, bool):
+        return _docking_path_at(float(t), b, t_f)
     tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
     if not np.all(np.isfinite(tt)):
         raise ReferencePathError(f"t must be finite; got {tt.tolist()}")
@@ -70,6 +74,22 @@ def docking_path(
     d_shape = np.where(inside, (6.0 * s**2 - 6.0 * s) / t_f, 0.0)
     dd_shape = np.where(inside, (12.0 * s - 6.0) / t_f**2, 0.0)
     return shape * b, d_shape * b, dd_shape * b
+
+
+def _docking_path_at(
+    t: float, b: FloatArray, t_f: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`docking_path` at one time, in plain floats (the guidance's call, twice a
+    frame): the same values bit for bit (``s * s`` is numpy's square of an array;
+    ``s**3`` and ``t_f**2`` are ``pow`` in both)."""
+    if not math.isfinite(t):
+        raise ReferencePathError(f"t must be finite; got {[t]}")
+    s = min(max(t / t_f, 0.0), 1.0)
+    inside = 0.0 < t < t_f
+    shape = 2.0 * s**3 - 3.0 * (s * s) + 1.0
+    d_shape = (6.0 * (s * s) - 6.0 * s) / t_f if inside else 0.0
+    dd_shape = (12.0 * s - 6.0) / t_f**2 if inside else 0.0
+    return (shape * b)[None], (d_shape * b)[None], (dd_shape * b)[None]
 
 
 def docking_path_extrema(BR0: ArrayLike, t_f: float) -> tuple[FloatArray, FloatArray]:
