@@ -39,10 +39,12 @@ from numpy.typing import NDArray
 from companion.config import CompanionConfig
 from companion.telemetry import RateLimitedLog
 from vision.camera import PinholeCamera
-from vision.corners import CornerMethod, detect_corners, load_kernels
+from vision.corners import CornerMethod, detect_corners
+from vision.corners import load_kernels as load_corner_kernels
 from vision.feature_model import FeatureModel, project_features
 from vision.geometry import FloatArray
 from vision.matching import MatchResult, mutual_nearest_point
+from vision.matching import load_kernels as load_matching_kernels
 from vision.matching_mcd import maximum_clique_matching
 from vision.pose_glsdc import GLSDC_MIN_POINTS, glsdc_pose
 from vision.pose_lhm import lhm_pose
@@ -305,7 +307,9 @@ class RefuelChain:
         self._generation = 0  # frames processed (a plan is for the next one only)
         # this frame's estimates by their correspondences (MatchResult.index bytes)
         self._outcomes: dict[bytes, tuple[MatchResult, PoseResult] | str] = {}
-        load_kernels()  # not in the first frame: it would answer it 0.3-4 s late
+        # not in the first frame, which they would answer 0.3 s (cached) to 10 s late
+        load_corner_kernels()
+        load_matching_kernels()
 
     @classmethod
     def from_config(

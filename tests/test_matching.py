@@ -22,6 +22,7 @@ from vision.matching import (
     mutual_nearest_point,
     thesis_ranges,
 )
+from vision.matching_jit import mnp_index
 from vision.matching_mcd import maximum_clique_matching
 
 SIZE = (640, 480)
@@ -428,3 +429,16 @@ def test_benchmark_trial_ground_truth() -> None:
         assert 0.0 <= acc[name]["cnic"] <= 1.0
         assert 0.0 <= acc[name]["inic"] <= 9.0
         assert acc[name]["inic"] == pytest.approx(acc[name]["wrong"] + acc[name]["missed"])
+
+
+def test_mnp_selection_equals_eq9_by_argmin_with_ties() -> None:
+    """The compiled selection against eq 9 written with numpy's argmin (first on ties)."""
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        n, m = int(rng.integers(1, 12)), int(rng.integers(1, 12))
+        err = np.round(rng.random((n, m)) * 4.0)  # many exact ties
+        err[rng.random((n, m)) < 0.3] = np.inf
+        j_r = np.argmin(err, axis=1)
+        first = np.argmin(err[:, j_r], axis=0)
+        ok = (first == np.arange(n)) & (err[np.arange(n), j_r] < np.inf)
+        np.testing.assert_array_equal(mnp_index(err), np.where(ok, j_r, -1))

@@ -28,12 +28,13 @@ This module holds the shared result type and input checks, MNP, and the gated as
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
+from vision import matching_jit
 from vision.geometry import FloatArray
 
 __all__ = [
@@ -43,6 +44,7 @@ __all__ = [
     "check_points",
     "gated_assignment",
     "gated_distance_matrix",
+    "load_kernels",
     "mutual_nearest_point",
     "thesis_ranges",
 ]
@@ -223,48 +225,14 @@ def _gated_sq(
     r: tuple[float, float, float, float],
     w: tuple[float, float, float, float],
 ) -> FloatArray:
-    """Squared weighted normalized distance (n, m), inf outside the hypercube gate.
-
-    Written as few whole-matrix numpy operations as possible (in place where it can):
-    this is MNP's cost.
-    """
-    bad_d = bad_p = None
-    if not (np.isfinite(det).all() and np.isfinite(proj).all()):
-        bad_d = ~_finite_rows(det)
-        bad_p = ~_finite_rows(proj)
-        det = np.where(bad_d[:, None], 0.0, det)
-        proj = np.where(bad_p[:, None], 0.0, proj)
-    # Columns as contiguous rows, u and v scaled to the unit cube (the normalization).
-    k = det.shape[1]
-    scale = np.array([1.0 / r[0], 1.0 / r[1], 1.0, 1.0][:k])[:, None]
-    dT = np.multiply(det.T, scale, order="C")
-    pT = np.multiply(proj.T, scale, order="C")
-    U = np.subtract.outer(pT[0], dT[0])
-    U *= U
-    V = np.subtract.outer(pT[1], dT[1])
-    V *= V
-    outside = np.maximum(U, V) > 1.0
-    sq = U if w[0] == 1.0 else U * w[0]
-    sq += V if w[1] == 1.0 else V * w[1]
-    if k == 4:
-        if r[2] < np.inf or w[2]:
-            A = np.subtract.outer(pT[2], dT[2])
-            np.abs(A, out=A)
-            outside |= A > r[2]
-            if w[2]:
-                sq += w[2] * (A / r[2]) ** 2
-        if r[3] < 0.5 or w[3]:
-            H = np.subtract.outer(pT[3] % 1.0, dT[3] % 1.0)
-            np.abs(H, out=H)
-            H -= 0.5
-            np.abs(H, out=H)  # 0.5 - circular hue difference (0.98 vs 0.01: 0.47)
-            outside |= H < 0.5 - r[3]
-            if w[3]:
-                sq += w[3] * ((0.5 - H) / r[3]) ** 2
-    if bad_d is not None and bad_p is not None:
-        outside |= bad_d
-        outside |= bad_p[:, None]
-    return np.where(outside, np.inf, sq)
+    """Squared weighted normalized distance (n, m), inf outside the hypercube gate
+    (compiled: :func:`vision.matching_jit.gated_sq`); this is MNP's cost."""
+    return cast(
+        FloatArray,
+        matching_jit.gated_sq(
+            np.ascontiguousarray(det), np.ascontiguousarray(proj), np.array(r), np.array(w)
+        ),
+    )
 
 
 def gated_distance_matrix(
@@ -345,12 +313,15 @@ def mutual_nearest_point(
     # corner i (MinR[i] = Err[i, j_i]) is valid and assigned to i iff i = Index[j_i], the
     # row of j_i's column minimum MinC[j_i]. A detected corner that is no row's minimum
     # cannot satisfy eq 9, so only these n columns are examined: O(n m + n^2).
-    j_r = np.argmin(err, axis=1)  # (n,)
-    min_r = err[np.arange(n), j_r]  # MinR (n,)
-    index_c = np.argmin(err.take(j_r, axis=1), axis=0)  # Index[j_i] (n,), first on ties
-    ok = (index_c == np.arange(n)) & (min_r < np.inf)
-    index = np.where(ok, j_r, -1)
-    return MatchResult.from_index(index, det)
+    return MatchResult.from_index(matching_jit.mnp_index(err), det)
+
+
+def load_kernels() -> None:
+    """Compile MNP's kernels (:mod:`vision.matching_jit`), or load them from numba's
+    cache, now rather than in the first frame (see :func:`vision.corners.load_kernels`)."""
+    corners = np.array([[10.0, 10.0, 5.0, 0.2], [30.0, 12.0, 9.0, 0.6]])
+    if mutual_nearest_point(corners, corners, ranges=(5.0, 5.0, 2.0, 0.1)).n_matched != 2:
+        raise RuntimeError("load_kernels: MNP did not match two corners to themselves")
 
 
 def gated_assignment(
