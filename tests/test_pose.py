@@ -611,6 +611,31 @@ def test_weak_perspective_pose_is_a_close_closed_form_start() -> None:
     assert np.median(errors) < np.radians(3.0)
 
 
+def test_prepare_keeps_the_model_side_and_still_checks_every_call() -> None:
+    """The chain's many solves a frame share the checked model rows: the same result as
+    the first call, read-only, unaffected by the caller changing its arrays, and bad
+    input is still refused after a good call with the same rows."""
+    rng = np.random.default_rng(23)
+    P, px, _, _ = scene(rng, 9)
+    px[[2, 5]] = np.nan  # two unmatched rows
+    first = prepare_correspondences(P, px, CAM, "test", 5)
+    again = prepare_correspondences(P.copy(), px + 1.0, CAM, "test", 5)
+    assert again.points is first.points and again.centred is first.centred  # kept
+    np.testing.assert_array_equal(again.uv, first.uv + 1.0)  # the pixels are this call's
+    assert len(first.points) == 7 and not first.points.flags.writeable
+    np.testing.assert_array_equal(first.points, np.delete(P, [2, 5], axis=0))
+    P[0] += 100.0  # the caller's model changes: a new entry, the old one is unchanged
+    moved = prepare_correspondences(P, px, CAM, "test", 5)
+    assert moved.points[0, 0] == first.points[0, 0] + 100.0
+    bad = px.copy()
+    bad[0, 0] = np.inf
+    with pytest.raises(PoseInputError, match="infinite rows"):
+        prepare_correspondences(P, bad, CAM, "test", 5)
+    P[3] = P[4]  # a duplicate among the matched rows: refused, not taken from the cache
+    with pytest.raises(PoseInputError, match="duplicate"):
+        prepare_correspondences(P, px, CAM, "test", 5)
+
+
 def test_prepare_flags_planar_sets() -> None:
     rng = np.random.default_rng(22)
     P, px, _, _ = scene(rng, 7, PLANE)

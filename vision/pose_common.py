@@ -132,26 +132,54 @@ def prepare_correspondences(
         raise PoseInputError(
             f"{method}: points_t and pixels need the same N; got {P.shape[0]} and {px.shape[0]}"
         )
+    flat = px.ravel()
+    keep: NDArray[np.bool_] | None = None
+    if not math.isfinite(float(flat.dot(flat))):  # some NaN (unmatched) or infinite pixels
+        keep = np.asarray(~np.isnan(px).any(axis=1), dtype=np.bool_)
+    # The model side (the matched model points, their centring and checks) is the same for
+    # the same matched rows of the same model: the chain solves many times a frame with
+    # one model (each outlier dropped, each start and pass), so it is kept.
+    key = P.tobytes() + (b"" if keep is None else keep.tobytes())
+    model = _MODELS.get(key)
+    if model is None:
+        model = _checked_model(P, keep, minimum, method)
+        if len(_MODELS) >= _MODELS_MAX:
+            _MODELS.clear()
+        _MODELS[key] = model
+    if keep is not None:
+        if np.isinf(px).any():
+            bad = np.flatnonzero(np.isinf(px).any(axis=1))
+            raise PoseInputError(f"{method}: pixels has infinite rows {bad.tolist()}: {px[bad]}")
+        px = px[keep]
+    uv = px - np.array([camera.cx, camera.cy])
+    return Correspondences(model[0], uv, *model[1:])
+
+
+_MODELS: dict[bytes, tuple[FloatArray, FloatArray, FloatArray, bool]] = {}
+_MODELS_MAX = 512  # matched subsets kept (a few dozen a flight phase), then started again
+
+
+def _checked_model(
+    P: FloatArray, keep: NDArray[np.bool_] | None, minimum: int, method: str
+) -> tuple[FloatArray, FloatArray, FloatArray, bool]:
+    """The model side of :func:`prepare_correspondences`: ``(points, centroid, centred,
+    planar)`` of the rows ``keep`` (all for None) of ``P``, read-only; raises for
+    non-finite, duplicate or collinear model points."""
     # Projections onto a generic direction: finite iff the points are (the cheap test first;
     # the slow one names rows), and their sorted gaps screen for duplicates below.
     proj = P.dot(_GENERIC_DIRECTION).tolist()
     if not math.isfinite(sum(proj)):
         bad = np.flatnonzero(~np.isfinite(P).all(axis=1))
         raise PoseInputError(f"{method}: points_t has non-finite rows {bad.tolist()}: {P[bad]}")
-    flat = px.ravel()
-    if not math.isfinite(float(flat.dot(flat))):  # some NaN (unmatched) or infinite pixels
-        if np.isinf(px).any():
-            bad = np.flatnonzero(np.isinf(px).any(axis=1))
-            raise PoseInputError(f"{method}: pixels has infinite rows {bad.tolist()}: {px[bad]}")
-        keep = ~np.isnan(px).any(axis=1)
+    if keep is not None:
         P = P[keep]
-        px = px[keep]
         proj = P.dot(_GENERIC_DIRECTION).tolist()
+    else:
+        P = P.copy()  # the caller's array may change; the kept one must not
     n = P.shape[0]
-    uv = px - np.array([camera.cx, camera.cy])
     if n < minimum or n < 3:
         centroid = P.mean(axis=0) if n else np.zeros(3)
-        return Correspondences(P, uv, centroid, P - centroid, False)
+        return _read_only(P, centroid, P - centroid, False)
     # Duplicates: two points within _DUPLICATE_M project onto a unit direction within it,
     # so only a small gap between sorted projections calls for the pairwise check.
     proj.sort()  # plain floats: cheaper than numpy's calls for a few points
@@ -175,8 +203,15 @@ def prepare_correspondences(
             f"eigenvalue ratio {lam2:.3g}); the rotation about their line is undetermined: "
             f"{P.tolist()}"
         )
-    planar = lam3 <= _RANK_TOL**2
-    return Correspondences(P, uv, centroid, Pc, planar)
+    return _read_only(P, centroid, Pc, lam3 <= _RANK_TOL**2)
+
+
+def _read_only(
+    P: FloatArray, centroid: FloatArray, Pc: FloatArray, planar: bool
+) -> tuple[FloatArray, FloatArray, FloatArray, bool]:
+    for a in (P, centroid, Pc):
+        a.flags.writeable = False
+    return P, centroid, Pc, planar
 
 
 def det3(M: NDArray[np.floating[Any]]) -> float:
