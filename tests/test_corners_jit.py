@@ -13,7 +13,9 @@ from vision.corners import (
     _harris_factors,
     corner_area,
     corner_hue,
+    detect_corners,
     harris_response,
+    load_kernels,
     noble_response,
 )
 
@@ -119,3 +121,15 @@ def test_window_maxima_equals_the_dilation_with_ties_and_borders() -> None:
         )
         got = cj.window_maxima(c, cols, rows, r).reshape(c.shape)
         np.testing.assert_array_equal(got, c == dilated)
+
+
+def test_load_kernels_compiles_what_a_camera_frame_needs() -> None:
+    """After start-up's load_kernels, a 640x480 BGR frame, whole or in a region of
+    interest, compiles nothing more (the first frames would wait seconds for it)."""
+    load_kernels()
+    kernels = (cj._kernel, cj.area, cj.hue, cj.subpixel, cj.window_maxima)
+    before = [len(k.signatures) for k in kernels]
+    frame = np.dstack([scene((480, 640), seed=s) for s in (1, 2, 3)])
+    assert len(detect_corners(frame, min_distance=6)) > 0
+    assert len(detect_corners(frame, min_distance=6, roi=(100, 80, 500, 400))) > 0
+    assert [len(k.signatures) for k in kernels] == before

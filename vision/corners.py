@@ -291,10 +291,12 @@ def load_kernels() -> None:
     uint8), or load them from numba's cache, now rather than in the first frame: about
     10 s uncached, 0.4 s cached. A process that must answer its first frame in time calls
     it at start-up."""
-    bgr = np.zeros((32, 32, 3), np.uint8)
-    bgr[8:24, 8:24] = (40, 160, 220)  # a square: four corners, so every kernel runs
-    if len(detect_corners(bgr)) == 0:  # pragma: no cover (a square has corners)
-        raise RuntimeError("load_kernels: no corners found on its test square")
+    bgr = np.zeros((96, 96, 3), np.uint8)
+    bgr[32:64, 32:64] = (40, 160, 220)  # a square: four corners, so every kernel runs
+    # the whole frame, and a region of it (a strided view: another compiled signature)
+    for roi in (None, (28, 28, 68, 68)):
+        if len(detect_corners(bgr, roi=roi)) != 4:  # pragma: no cover (a square has four)
+            raise RuntimeError("load_kernels: not the four corners of its test square")
 
 
 class _Blocks:
