@@ -23,6 +23,12 @@ its max-min range, count of ones) and its mean hue (5x5 window, Matlab ``rgb2hsv
 Images are grey ``(H, W)`` or BGR ``(H, W, 3)`` (OpenCV's channel order), uint8, uint16,
 float32 or float64; intensities are used in the units given (0..255 for uint8). Pixel
 coordinates are ``(col, row)`` with the centre of the top-left pixel at ``(0, 0)``.
+
+The pixel work of a uint8 image at the default scales (a camera frame) is compiled
+(:mod:`vision.corners_jit`: the cornerness in one pass, the same as OpenCV's separable
+filters to float32 rounding); other images go through those filters. The maxima, the
+descriptors and the parabola are compiled for every image. :func:`load_kernels` compiles
+them at start-up.
 """
 
 from __future__ import annotations
@@ -48,8 +54,8 @@ __all__ = [
     "corner_area",
     "corner_hue",
     "detect_corners",
-    "load_kernels",
     "harris_response",
+    "load_kernels",
     "noble_response",
 ]
 

@@ -20,9 +20,9 @@ index -1, and a non-finite detected corner is left out; indices still refer to t
 the arrays as passed. Duplicated detected rows are legal; ties go to the lowest index, so
 every result is one-to-one.
 
-This module holds the shared result type and input checks, MNP, and the gated assignment
-(SciPy's ``linear_sum_assignment`` on MNP's cost matrix); MCD lives in
-:mod:`vision.matching_mcd`.
+This module holds the shared result type and input checks, MNP (its gated matrix and eq 9
+selection compiled in :mod:`vision.matching_jit`), and the gated assignment (SciPy's
+``linear_sum_assignment`` on MNP's cost matrix); MCD lives in :mod:`vision.matching_mcd`.
 """
 
 from __future__ import annotations
