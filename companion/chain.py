@@ -48,6 +48,7 @@ from vision.matching import load_kernels as load_matching_kernels
 from vision.matching_mcd import maximum_clique_matching
 from vision.pose_glsdc import GLSDC_MIN_POINTS, glsdc_pose
 from vision.pose_lhm import lhm_pose
+from vision.pose_lhm import load_kernels as load_lhm_kernels
 from vision.pose_result import PoseResult
 
 __all__ = ["ChainError", "ChainOptions", "ChainPlan", "ChainResult", "RefuelChain"]
@@ -310,6 +311,8 @@ class RefuelChain:
         # not in the first frame, which they would answer 0.3 s (cached) to 10 s late
         load_corner_kernels()
         load_matching_kernels()
+        if pose == "lhm":
+            load_lhm_kernels()
 
     @classmethod
     def from_config(

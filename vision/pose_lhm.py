@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vision.camera import PinholeCamera
-from vision.geometry import FloatArray
+from vision.geometry import FloatArray, rotation_from_euler
 from vision.pose_common import (
     Initial,
     covariance_from_jacobian,
@@ -52,13 +52,13 @@ from vision.pose_common import (
     initial_pose,
     insufficient,
     jacobian_at,
-    ones_row,
     prepare_correspondences,
     weak_perspective_pose,
 )
+from vision.pose_lhm_jit import lhm_sums
 from vision.pose_result import PoseResult
 
-__all__ = ["LHM_MIN_POINTS", "lhm_pose"]
+__all__ = ["LHM_MIN_POINTS", "lhm_pose", "load_kernels"]
 
 LHM_MIN_POINTS = 5
 """Minimum number of matched points for LHM (thesis 2.11.2)."""
@@ -85,7 +85,6 @@ def _outer_maps() -> FloatArray:
 _JR = np.concatenate([_SKEW.reshape(27, 9), np.eye(9), _outer_maps().reshape(81, 9)])
 _SQRT_HALF = float(np.sqrt(0.5))
 _ZERO = 0.0
-_TRACE9 = np.eye(3).reshape(9)  # Vf @ _TRACE9 = trace of each h h^T = |h|^2
 
 
 def _nearest_rotation(M: FloatArray) -> FloatArray:
@@ -115,29 +114,10 @@ class _LhmSystem:
     """
 
     def __init__(self, Pc: FloatArray, uv: FloatArray, f: float) -> None:
-        n = Pc.shape[0]
-        # Lines of sight h_j (eq 19, C axes) and the complements U_j = I - V_j of the
-        # line-of-sight projections V_j = h_j h_j^T / |h_j|^2 (eq 21), as rows (n, 9).
-        h = np.empty((n, 3))
-        h[:, 0] = f
-        h[:, 1:] = uv
-        Uf = (h[:, :, None] * h[:, None, :]).reshape(n, 9)
-        Uf /= Uf.dot(_TRACE9)[:, None]
-        np.subtract(_TRACE9, Uf, out=Uf)  # U_j = I - V_j
-        UfT = Uf.T
-        # Y[(c, d), (a, b)] = sum_j U_j[c, d] Pc_j[a] Pc_j[b]
-        Y = UfT.dot((Pc[:, :, None] * Pc[:, None, :]).reshape(n, 9))
-        # UP[e, (d, b)] = sum_j U_j[e, d] Pc_j[b] = -sum_j V_j[e, d] Pc_j[b] (sum Pc_j = 0)
-        UP = UfT.dot(Pc).reshape(3, 9)
-        sum_u = ones_row(n).dot(Uf).reshape(3, 3)
-        _, Tf = cv2.invert(sum_u, flags=cv2.DECOMP_CHOLESKY)  # (sum U_j)^-1
-        self.mQ = Tf.dot(UP)  # t'(R) = -mQ vec(R)
-        self.UP = UP
-        # KU[(c, a), (d, b)] = sum_j U_j[c, d] Pc_j[a] Pc_j[b]
-        KU = Y.reshape(3, 3, 3, 3).transpose(0, 2, 1, 3).reshape(9, 9)
-        self.KU = KU
-        H = KU - UP.T.dot(self.mQ)  # sum_j K_j^T U_j K_j - VP^T Tf VP
-        self.H = H
+        # The lines of sight h_j (eq 19, C axes), the complements U_j = I - V_j of their
+        # projections V_j = h_j h_j^T / |h_j|^2 (eq 21) and the sums over j of U_j times
+        # Pc_j's products: one compiled loop over the points (vision.pose_lhm_jit).
+        self.mQ, self.UP, self.KU, self.H = lhm_sums(Pc, uv, f)  # t'(R) = -mQ vec(R)
         self.Pc = Pc
         self._G: FloatArray | None = None
 
@@ -396,3 +376,17 @@ def lhm_pose(
         return covariance_from_jacobian(A, best.r_px, rWr=best.residual**2 * (2 * n))
 
     return PoseResult(R, t, total, best.residual, covariance, True, best.converged, n)
+
+
+def load_kernels() -> None:
+    """Compile LHM's kernel (:mod:`vision.pose_lhm_jit`), or load it from numba's cache,
+    now rather than in the first frame (see :func:`vision.corners.load_kernels`): one
+    solve of a synthetic view of six points."""
+    points = np.array(
+        [[0, 0, 0], [4, 1, 0], [1, 5, 0], [-3, 2, 1], [2, -4, 1], [-1, -2, 3]], dtype=np.float64
+    )
+    camera = PinholeCamera(500.0, 640, 480)
+    R, t = rotation_from_euler(0.1, -0.2, 0.05), np.array([30.0, 0.5, -1.0])
+    pixels = camera.project(points @ R.T + t)
+    if not lhm_pose(points, pixels, camera, (R, t)).converged:  # pragma: no cover
+        raise RuntimeError("load_kernels: LHM did not converge on its synthetic view")
