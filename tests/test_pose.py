@@ -636,6 +636,18 @@ def test_prepare_keeps_the_model_side_and_still_checks_every_call() -> None:
         prepare_correspondences(P, px, CAM, "test", 5)
 
 
+def test_prepare_kept_model_is_per_minimum() -> None:
+    """Below an estimator's minimum the checks are skipped: a model kept for LHM (5) with
+    4 matched rows is not handed, unchecked, to GLSDC (4), which must check them."""
+    rng = np.random.default_rng(24)
+    P, px, _, _ = scene(rng, 6)
+    P[1] = P[0]  # a duplicate
+    px[[4, 5]] = np.nan  # 4 matched rows, the duplicate among them
+    assert len(prepare_correspondences(P, px, CAM, "lhm", 5).points) == 4  # not checked
+    with pytest.raises(PoseInputError, match="duplicate"):
+        prepare_correspondences(P, px, CAM, "glsdc", 4)
+
+
 def test_prepare_flags_planar_sets() -> None:
     rng = np.random.default_rng(22)
     P, px, _, _ = scene(rng, 7, PLANE)

@@ -139,7 +139,8 @@ def prepare_correspondences(
     # The model side (the matched model points, their centring and checks) is the same for
     # the same matched rows of the same model: the chain solves many times a frame with
     # one model (each outlier dropped, each start and pass), so it is kept.
-    key = P.tobytes() + (b"" if keep is None else keep.tobytes())
+    # the minimum is part of it: below it the duplicate and collinear checks are skipped
+    key = (P.tobytes(), None if keep is None else keep.tobytes(), minimum)
     model = _MODELS.get(key)
     if model is None:
         model = _checked_model(P, keep, minimum, method)
@@ -155,7 +156,7 @@ def prepare_correspondences(
     return Correspondences(model[0], uv, *model[1:])
 
 
-_MODELS: dict[bytes, tuple[FloatArray, FloatArray, FloatArray, bool]] = {}
+_MODELS: dict[tuple[bytes, bytes | None, int], tuple[FloatArray, FloatArray, FloatArray, bool]] = {}
 _MODELS_MAX = 512  # matched subsets kept (a few dozen a flight phase), then started again
 
 
