@@ -310,7 +310,8 @@ class RefuelChain:
         self._outcomes: dict[bytes, tuple[MatchResult, PoseResult] | str] = {}
         # not in the first frame, which they would answer 0.3 s (cached) to 10 s late
         load_corner_kernels()
-        load_matching_kernels()
+        if matcher == "mnp":
+            load_matching_kernels()
         if pose == "lhm":
             load_lhm_kernels()
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from fresh_process import run_in_fresh_process
 
 from vision import corners_jit as cj
 from vision.corners import (
@@ -125,7 +126,12 @@ def test_window_maxima_equals_the_dilation_with_ties_and_borders() -> None:
 
 def test_load_kernels_compiles_what_a_camera_frame_needs() -> None:
     """After start-up's load_kernels, a 640x480 BGR frame, whole or in a region of
-    interest, compiles nothing more (the first frames would wait seconds for it)."""
+    interest, compiles nothing more (the first frames would wait seconds for it). In a new
+    process: here earlier tests may have compiled those signatures already."""
+    run_in_fresh_process("test_corners_jit", "_check_load_kernels")
+
+
+def _check_load_kernels() -> None:
     load_kernels()
     kernels = (cj._kernel, cj.area, cj.hue, cj.subpixel, cj.window_maxima)
     before = [len(k.signatures) for k in kernels]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from fresh_process import run_in_fresh_process
 
 from vision.camera import PinholeCamera
 from vision.geometry import rotation_from_euler
@@ -44,7 +45,11 @@ def test_a_single_line_of_sight_gives_nan_not_an_error() -> None:
 
 def test_load_kernels_compiles_what_the_chain_needs() -> None:
     """After load_kernels, a solve as the chain makes it (unmatched rows, a warm start)
-    compiles nothing more."""
+    compiles nothing more. In a new process, as for the corner kernels."""
+    run_in_fresh_process("test_pose_lhm_jit", "_check_load_kernels")
+
+
+def _check_load_kernels() -> None:
     load_kernels()
     before = len(lhm_sums.signatures)
     rng = np.random.default_rng(6)

@@ -37,7 +37,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 from typing import Any, Literal, cast
 
 import cv2
@@ -292,6 +292,7 @@ def _rows_of_cornerness(
     return filtered_rows
 
 
+@cache  # once a process: every chain built calls it
 def load_kernels() -> None:
     """Compile the kernels of :mod:`vision.corners_jit` for a camera frame's types (BGR
     uint8), or load them from numba's cache, now rather than in the first frame: about

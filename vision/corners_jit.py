@@ -41,8 +41,8 @@ __all__ = [
     "cornerness_rows",
     "hue",
     "subpixel",
-    "window_maxima",
     "supported",
+    "window_maxima",
 ]
 
 HARRIS_PRODUCT, HARRIS, NOBLE = 0, 1, 2

@@ -27,6 +27,7 @@ selection compiled in :mod:`vision.matching_jit`), and the gated assignment (Sci
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -316,6 +317,7 @@ def mutual_nearest_point(
     return MatchResult.from_index(matching_jit.mnp_index(err), det)
 
 
+@functools.cache  # once a process: every chain built calls it
 def load_kernels() -> None:
     """Compile MNP's kernels (:mod:`vision.matching_jit`), or load them from numba's
     cache, now rather than in the first frame (see :func:`vision.corners.load_kernels`)."""

@@ -34,6 +34,7 @@ What this implementation adds to the paper, each documented where it lives:
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Iterator
@@ -378,6 +379,7 @@ def lhm_pose(
     return PoseResult(R, t, total, best.residual, covariance, True, best.converged, n)
 
 
+@functools.cache  # once a process: every chain built calls it
 def load_kernels() -> None:
     """Compile LHM's kernel (:mod:`vision.pose_lhm_jit`), or load it from numba's cache,
     now rather than in the first frame (see :func:`vision.corners.load_kernels`): one
